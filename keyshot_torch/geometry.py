@@ -1,0 +1,108 @@
+"""Small rigid-body helpers in numpy (quaternions are Hamilton, ``w`` first unless named otherwise)."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def quat_wxyz_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Unit quaternions to rotation matrices.
+
+    Shape: ``(..., 4)`` -> ``(..., 3, 3)``. Inputs are normalised first.
+    """
+    q = np.asarray(quat_wxyz, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices to unit quaternions with ``w >= 0``.
+
+    Shape: ``(..., 3, 3)`` -> ``(..., 4)``.
+    """
+    R = np.asarray(R, dtype=float)
+    flat = R.reshape(-1, 3, 3)
+    out = np.empty((len(flat), 4))
+    for i, m in enumerate(flat):
+        tr = np.trace(m)
+        if tr > 0:
+            s = 2.0 * np.sqrt(tr + 1.0)
+            out[i] = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+        else:
+            k = int(np.argmax(np.diag(m)))
+            j, l = (k + 1) % 3, (k + 2) % 3
+            s = 2.0 * np.sqrt(1.0 + m[k, k] - m[j, j] - m[l, l])
+            q = np.empty(4)
+            q[0] = (m[l, j] - m[j, l]) / s
+            q[1 + k] = 0.25 * s
+            q[1 + j] = (m[j, k] + m[k, j]) / s
+            q[1 + l] = (m[l, k] + m[k, l]) / s
+            out[i] = q
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    out[out[:, 0] < 0] *= -1
+    return out.reshape(R.shape[:-2] + (4,))
+
+
+def poses_from_xyz_quat(positions_xyz: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    """Shape: ``(N, 3)``, ``(N, 4)`` -> ``(N, 4, 4)``."""
+    n = len(positions_xyz)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3] = quat_wxyz_to_matrix(quat_wxyz)
+    T[:, :3, 3] = positions_xyz
+    return T
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Shape: ``(3,)`` -> ``(3, 3)`` cross-product matrix."""
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def so3_exp(omega: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula. Shape: ``(3,)`` rotation vector -> ``(3, 3)``."""
+    theta = float(np.linalg.norm(omega))
+    K = skew(omega)
+    if theta < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`so3_exp`. Shape: ``(3, 3)`` -> ``(3,)``."""
+    cos = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    theta = np.arccos(cos)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-9:
+        return 0.5 * w
+    if np.pi - theta < 1e-6:
+        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
+        axis = np.sqrt(np.clip((np.diag(R) + 1) / 2, 0, None))
+        k = int(np.argmax(axis))
+        axis = (R[:, k] + np.eye(3)[k]) / np.sqrt(2 * (1 + R[k, k]))
+        return theta * axis
+    return theta / (2 * np.sin(theta)) * w
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``(4, 4)`` ``T_world_cam`` of a camera (x right, y down, z forward) at ``eye`` looking at ``target``."""
+    eye = np.asarray(eye, float)
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T

@@ -1,0 +1,174 @@
+"""Core value types shared by every stage.
+
+Conventions (docs/architecture.md): time is ``t_ns`` int64 nanoseconds; ``T_a_b`` is the 4x4 that maps
+coordinates in frame b into frame a; quaternions are named by their order (``quat_wxyz``); images at the
+I/O edge are numpy uint8 ``(H, W)`` or ``(H, W, 3)`` (RGB), torch images are ``(B, C, H, W)`` in [0, 1].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ShapeError
+
+
+def _check_array(name: str, value: np.ndarray, shape: tuple, dtype=None) -> None:
+    """Raise ShapeError unless ``value`` matches ``shape`` (``-1`` is a free axis)."""
+    if not isinstance(value, np.ndarray):
+        raise ShapeError(f"{name}: expected a numpy array, got {type(value).__name__}")
+    if value.ndim != len(shape) or any(s != -1 and s != v for s, v in zip(shape, value.shape)):
+        raise ShapeError(f"{name}: expected shape {shape}, got {value.shape}")
+    if dtype is not None and value.dtype != dtype:
+        raise ShapeError(f"{name}: expected dtype {np.dtype(dtype)}, got {value.dtype}")
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera with optional radial-tangential distortion.
+
+    Attributes:
+        width, height: image size in pixels.
+        fx, fy, cx, cy: intrinsics in pixels.
+        distortion: radial-tangential ``(k1, k2, p1, p2)``; zeros for an ideal pinhole.
+        T_body_cam: ``(4, 4)`` camera -> body (EuRoC's ``T_BS`` of the camera).
+        rate_hz: nominal frame rate.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    T_body_cam: np.ndarray = field(default_factory=lambda: np.eye(4))
+    rate_hz: float = 20.0
+
+    def __post_init__(self):
+        _check_array("Camera.T_body_cam", np.asarray(self.T_body_cam), (4, 4))
+
+    @property
+    def K(self) -> np.ndarray:
+        """``(3, 3)`` intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def is_distorted(self) -> bool:
+        return any(abs(c) > 0 for c in self.distortion)
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """Two cameras and their relative pose.
+
+    ``T_left_right`` maps right-camera coordinates into the left camera frame, derived from both
+    cameras' ``T_body_cam``.
+    """
+
+    left: Camera
+    right: Camera
+
+    @property
+    def T_left_right(self) -> np.ndarray:
+        return np.linalg.inv(self.left.T_body_cam) @ self.right.T_body_cam
+
+    @property
+    def baseline_m(self) -> float:
+        return float(np.linalg.norm(self.T_left_right[:3, 3]))
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """A block of IMU samples in the IMU (sensor) frame.
+
+    Shape:
+        t_ns: ``(N,)`` int64; gyro_rad_s: ``(N, 3)`` angular rate; accel_m_s2: ``(N, 3)`` specific force.
+    """
+
+    t_ns: np.ndarray
+    gyro_rad_s: np.ndarray
+    accel_m_s2: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.t_ns)
+        _check_array("ImuSamples.t_ns", self.t_ns, (n,), np.int64)
+        _check_array("ImuSamples.gyro_rad_s", self.gyro_rad_s, (n, 3))
+        _check_array("ImuSamples.accel_m_s2", self.accel_m_s2, (n, 3))
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+    @staticmethod
+    def empty() -> "ImuSamples":
+        return ImuSamples(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+
+    def between(self, start_ns: int, end_ns: int) -> "ImuSamples":
+        """Samples with ``start_ns < t_ns <= end_ns``."""
+        lo, hi = np.searchsorted(self.t_ns, [start_ns, end_ns], side="right")
+        return ImuSamples(self.t_ns[lo:hi], self.gyro_rad_s[lo:hi], self.accel_m_s2[lo:hi])
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One monocular frame.
+
+    Attributes:
+        index: 0-based position in its source.
+        t_ns: timestamp.
+        image: ``(H, W)`` gray or ``(H, W, 3)`` RGB uint8.
+        imu: IMU samples since the previous frame (empty where the source has none).
+    """
+
+    index: int
+    t_ns: int
+    image: np.ndarray
+    imu: ImuSamples = field(default_factory=ImuSamples.empty)
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    """A time-matched stereo pair; ``right`` is None where the right image is missing."""
+
+    index: int
+    t_ns: int
+    left: np.ndarray
+    right: np.ndarray | None
+    imu: ImuSamples = field(default_factory=ImuSamples.empty)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Timestamped poses ``T_world_x`` of some frame x (body or camera).
+
+    Shape:
+        t_ns: ``(N,)`` int64, strictly increasing; positions_xyz: ``(N, 3)``;
+        orientations_quat_wxyz: ``(N, 4)`` unit quaternions.
+    """
+
+    t_ns: np.ndarray
+    positions_xyz: np.ndarray
+    orientations_quat_wxyz: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.t_ns)
+        _check_array("Trajectory.t_ns", self.t_ns, (n,), np.int64)
+        _check_array("Trajectory.positions_xyz", self.positions_xyz, (n, 3))
+        _check_array("Trajectory.orientations_quat_wxyz", self.orientations_quat_wxyz, (n, 4))
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+    @property
+    def poses(self) -> np.ndarray:
+        """``(N, 4, 4)`` homogeneous poses."""
+        from .geometry import poses_from_xyz_quat
+
+        return poses_from_xyz_quat(self.positions_xyz, self.orientations_quat_wxyz)
+
+    @staticmethod
+    def from_poses(t_ns: np.ndarray, poses: np.ndarray) -> "Trajectory":
+        from .geometry import quat_wxyz_from_matrix
+
+        poses = np.asarray(poses, dtype=float)
+        return Trajectory(np.asarray(t_ns, np.int64), poses[:, :3, 3].copy(), quat_wxyz_from_matrix(poses[:, :3, :3]))

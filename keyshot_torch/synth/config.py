@@ -27,7 +27,7 @@ class RigConfig:
 class SceneConfig:
     """A room of textured quads with boxes and distinct items on the floor."""
 
-    room_size_m: tuple[float, float, float] = (8.0, 6.0, 3.0)
+    room_size_m: tuple[float, float, float] = (9.0, 7.0, 3.0)
     n_items: int = 3
     n_boxes: int = 4
     texture_px: int = 256

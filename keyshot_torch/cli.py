@@ -1,0 +1,113 @@
+"""The ``keyshot`` console script: one function per sub-command, no logic of its own.
+
+Every command prints a one-line error and exits with code 2 on bad input (any KeyshotError), never a
+traceback; long work shows a progress bar on stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import KeyshotError
+
+EXIT_BAD_INPUT = 2
+
+
+def cmd_synth(args: argparse.Namespace) -> None:
+    from .config import load_config
+    from .synth.config import SynthConfig
+    from .synth.generate import generate_world
+
+    overrides = {}
+    if args.frames is not None:
+        overrides["frames"] = args.frames
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    config = load_config(SynthConfig, args.config, **overrides)
+    summary = generate_world(config, args.out, config_path=args.config, overwrite=args.overwrite,
+                             progress=not args.quiet)
+    _print_summary(summary)
+
+
+def cmd_info(args: argparse.Namespace) -> None:
+    from .sources.open import open_sequence
+
+    source = open_sequence(args.path)
+    summary = source.summary()
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        _print_summary(summary)
+
+
+def cmd_demo(args: argparse.Namespace) -> None:
+    from .demo import run_demo
+
+    index = run_demo(Path(args.out), progress=not args.quiet)
+    print(f"demo written: {index}")
+
+
+def _print_summary(summary: dict) -> None:
+    width = max(len(k) for k in summary)
+    for key, value in summary.items():
+        if isinstance(value, float):
+            value = f"{value:.6g}"
+        elif isinstance(value, (list, tuple)):
+            value = " x ".join(map(str, value)) if all(isinstance(v, int) for v in value) else ", ".join(map(str, value))
+        print(f"{key:<{width}}  {value}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="keyshot",
+        description="Key-frame selection for hand-held video and visual-inertial SLAM.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, func, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p.set_defaults(func=func)
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+        return p
+
+    p = add("synth", cmd_synth, "Generate a synthetic world as a EuRoC ASL folder with labels.json, "
+            "the landmark map and per-frame landmark observations.")
+    p.add_argument("out", type=Path, metavar="OUT_DIR", help="output folder (must not exist, see --overwrite)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="YAML config (see configs/synth/); default: the hand-held investigation")
+    p.add_argument("--frames", type=int, default=None, help="cut the sequence to its first N frames")
+    p.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT_DIR if it exists")
+
+    p = add("info", cmd_info, "Summarise a EuRoC folder, a video file or an image folder.")
+    p.add_argument("path", type=Path, metavar="PATH")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    p = add("demo", cmd_demo, "Run the whole mission on an embedded default and write an index of results.")
+    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        args.func(args)
+    except KeyshotError as exc:
+        print(f"keyshot {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (OSError, MemoryError) as exc:
+        print(f"keyshot {args.command}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"keyshot {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+import numpy as np
+import pytest
+
+from keyshot_torch.errors import ShapeError
+from keyshot_torch.geometry import look_at, quat_wxyz_from_matrix, quat_wxyz_to_matrix, so3_exp, so3_log
+from keyshot_torch.types import ImuSamples, Trajectory
+
+
+def random_rotations(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.stack([so3_exp(v) for v in rng.normal(size=(n, 3)) * 1.5])
+
+
+def test_quaternion_round_trip_including_near_pi():
+    R = np.concatenate([random_rotations(50), so3_exp(np.array([np.pi - 1e-7, 0, 0]))[None],
+                        np.diag([1.0, -1.0, -1.0])[None]])
+    q = quat_wxyz_from_matrix(R)
+    assert np.allclose(np.linalg.norm(q, axis=1), 1)
+    assert np.allclose(quat_wxyz_to_matrix(q), R, atol=1e-9)
+
+
+def test_known_quaternion():
+    # 90 degrees about z: w = cos 45, z = sin 45.
+    q = np.array([np.sqrt(0.5), 0, 0, np.sqrt(0.5)])
+    assert np.allclose(quat_wxyz_to_matrix(q), [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+
+
+def test_so3_log_inverts_exp():
+    for R in random_rotations(30, seed=1):
+        assert np.allclose(so3_exp(so3_log(R)), R, atol=1e-9)
+    v = np.array([0.0, np.pi - 1e-4, 0.0])
+    assert np.allclose(so3_exp(so3_log(so3_exp(v))), so3_exp(v), atol=1e-6)
+
+
+def test_look_at_points_z_at_target():
+    T = look_at([1, 2, 1.5], [4, 2, 1.5])
+    assert np.allclose(T[:3, 2], [1, 0, 0]) and np.allclose(T[:3, 1], [0, 0, -1])
+    assert np.isclose(np.linalg.det(T[:3, :3]), 1)
+
+
+def test_trajectory_pose_round_trip_and_shape_checks():
+    R = random_rotations(5, seed=2)
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = np.arange(15).reshape(5, 3)
+    traj = Trajectory.from_poses(np.arange(5) * 10, T)
+    assert np.allclose(traj.poses, T)
+    with pytest.raises(ShapeError, match="positions_xyz"):
+        Trajectory(np.arange(3, dtype=np.int64), np.zeros((3, 2)), np.zeros((3, 4)))
+    with pytest.raises(ShapeError, match="t_ns: expected dtype int64"):
+        Trajectory(np.arange(3, dtype=float), np.zeros((3, 3)), np.zeros((3, 4)))
+
+
+def test_imu_between_is_half_open():
+    imu = ImuSamples(np.array([10, 20, 30, 40], np.int64), np.zeros((4, 3)), np.zeros((4, 3)))
+    assert list(imu.between(10, 30).t_ns) == [20, 30]
+    assert len(imu.between(40, 50)) == 0

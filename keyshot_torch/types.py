@@ -172,3 +172,63 @@ class Trajectory:
 
         poses = np.asarray(poses, dtype=float)
         return Trajectory(np.asarray(t_ns, np.int64), poses[:, :3, 3].copy(), quat_wxyz_from_matrix(poses[:, :3, :3]))
+
+
+@dataclass(frozen=True)
+class FrameObservation:
+    """What a tracking front end saw in one frame: the input of every selector.
+
+    Attributes:
+        index, t_ns: the frame.
+        image_size: ``(width, height)`` in pixels.
+        point_ids: ``(K,)`` int64 persistent ids of the tracked map points.
+        uv: ``(K, 2)`` their pixel positions in cam0.
+        positions_xyz: ``(K, 3)`` world positions, or None when the front end has no 3D map.
+        normals_xyz: ``(K, 3)`` world surface normals (unit), or None when unknown.
+        depth_m: ``(K,)`` z-depth in cam0 from stereo (NaN where a point has none), or None for mono.
+        T_world_cam: ``(4, 4)`` current cam0 pose when known (estimate or ground truth), else None.
+        imu: IMU samples since the previous frame.
+        baseline_m: the stereo baseline (0 for mono), for ORB-SLAM3's close-point rule.
+        image: the cam0 image when a selector needs appearance (gray or RGB uint8), else None.
+    """
+
+    index: int
+    t_ns: int
+    image_size: tuple[int, int]
+    point_ids: np.ndarray
+    uv: np.ndarray
+    positions_xyz: np.ndarray | None = None
+    normals_xyz: np.ndarray | None = None
+    depth_m: np.ndarray | None = None
+    T_world_cam: np.ndarray | None = None
+    imu: ImuSamples = field(default_factory=ImuSamples.empty)
+    baseline_m: float = 0.0
+    image: np.ndarray | None = None
+
+    def __post_init__(self):
+        k = len(self.point_ids)
+        _check_array("FrameObservation.point_ids", self.point_ids, (k,), np.int64)
+        _check_array("FrameObservation.uv", self.uv, (k, 2))
+        for name, shape in (("positions_xyz", (k, 3)), ("normals_xyz", (k, 3)), ("depth_m", (k,)),
+                            ("T_world_cam", (4, 4))):
+            value = getattr(self, name)
+            if value is not None:
+                _check_array(f"FrameObservation.{name}", value, shape)
+
+    @property
+    def num_points(self) -> int:
+        return len(self.point_ids)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A selector's verdict on one frame (possibly emitted later than the frame, see ``Selector.latency``).
+
+    ``reason`` names the criterion that fired (e.g. ``"ind"``, ``"imu"``, ``"orb_c1a"``); None when the frame
+    is not a key-frame.
+    """
+
+    frame_index: int
+    t_ns: int
+    is_keyframe: bool
+    reason: str | None = None

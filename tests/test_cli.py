@@ -1,0 +1,123 @@
+"""The CLI contract: one-line errors naming what is wrong, exit code 2, no half-written output."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from keyshot_torch.cli import main
+from conftest import PROJECT_ROOT, shared_path
+
+EUROC = ("euroc_micro_V1_01",)
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def assert_one_line_error(code, err, *fragments):
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def small_euroc_copy(tmp_path, n_images=5):
+    """cam0 csv/yaml of the real folder with its first few images; the full IMU csv."""
+    src = shared_path(*EUROC) / "mav0"
+    dst = tmp_path / "seq" / "mav0"
+    for name in ("cam0", "imu0"):
+        (dst / name).mkdir(parents=True)
+        shutil.copy(src / name / "sensor.yaml", dst / name / "sensor.yaml")
+    shutil.copy(src / "imu0/data.csv", dst / "imu0/data.csv")
+    lines = (src / "cam0/data.csv").read_text().splitlines()[: n_images + 1]
+    (dst / "cam0/data.csv").write_text("\n".join(lines) + "\n")
+    (dst / "cam0/data").mkdir()
+    for line in lines[1:]:
+        name = line.split(",")[1]
+        shutil.copy(src / "cam0/data" / name, dst / "cam0/data" / name)
+    return dst.parent
+
+
+def test_info_on_real_euroc(capsys):
+    code, out, err = run(capsys, "info", shared_path(*EUROC))
+    assert code == 0, err
+    assert "95" in out and "752 x 480" in out
+
+
+def test_info_missing_data_csv(capsys, tmp_path):
+    seq = small_euroc_copy(tmp_path)
+    (seq / "mav0/cam0/data.csv").unlink()
+    code, _, err = run(capsys, "info", seq)
+    assert_one_line_error(code, err, "cam0", "data.csv")
+
+
+def test_info_malformed_row_names_file_and_line(capsys, tmp_path):
+    seq = small_euroc_copy(tmp_path)
+    csv_path = seq / "mav0/cam0/data.csv"
+    lines = csv_path.read_text().splitlines()
+    lines[3] = "not-a-timestamp,x.png"
+    csv_path.write_text("\n".join(lines) + "\n")
+    code, _, err = run(capsys, "info", seq)
+    assert_one_line_error(code, err, "data.csv:4")
+
+
+def test_info_non_monotonic_timestamp(capsys, tmp_path):
+    seq = small_euroc_copy(tmp_path)
+    csv_path = seq / "mav0/cam0/data.csv"
+    lines = csv_path.read_text().splitlines()
+    lines[2], lines[3] = lines[3], lines[2]
+    csv_path.write_text("\n".join(lines) + "\n")
+    code, _, err = run(capsys, "info", seq)
+    assert_one_line_error(code, err, "data.csv:4")
+
+
+def test_missing_image_is_reported_not_fatal(capsys, tmp_path):
+    seq = small_euroc_copy(tmp_path)
+    first = sorted((seq / "mav0/cam0/data").iterdir())[0]
+    first.unlink()
+    code, out, err = run(capsys, "info", seq)
+    assert code == 0, err
+    assert "missing" in out and "1" in out
+
+
+def test_synth_unknown_config_key(capsys, tmp_path):
+    config = tmp_path / "bad.yaml"
+    config.write_text("trajectory: handheld\nrig:\n  widht: 320\n")
+    out_dir = tmp_path / "out"
+    code, _, err = run(capsys, "synth", out_dir, "--config", config, "--quiet")
+    assert_one_line_error(code, err, "bad.yaml", "widht")
+    assert not out_dir.exists() and not list(tmp_path.glob("out.tmp-*"))
+
+
+def test_synth_refuses_existing_output(capsys, tmp_path):
+    (tmp_path / "out").mkdir()
+    code, _, err = run(capsys, "synth", tmp_path / "out", "--frames", "2", "--quiet")
+    assert_one_line_error(code, err, "exists", "--overwrite")
+
+
+def test_synth_bad_frame_count(capsys, tmp_path):
+    code, _, err = run(capsys, "synth", tmp_path / "out", "--frames", "0", "--quiet")
+    assert_one_line_error(code, err, "frames")
+    assert not (tmp_path / "out").exists()
+
+
+def test_console_script_error_has_no_traceback(tmp_path):
+    exe = PROJECT_ROOT / ".venv" / "bin" / "keyshot"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "keyshot_torch.cli"]
+    result = subprocess.run(cmd + ["info", str(tmp_path / "nothing-here")], capture_output=True, text=True)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("command", ["synth", "info", "demo"])
+def test_help_lists_defaults(capsys, command):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    assert "--quiet" in capsys.readouterr().out

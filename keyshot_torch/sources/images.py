@@ -1,0 +1,139 @@
+"""A folder of image files as a frame source (natural sort order, times from the names or from ``fps``).
+
+Times: when every file stem is an integer, strictly increasing, with a median step of at least 1 ms
+(as for EuRoC's ``<t_ns>.png``), the stems are the ``t_ns`` and ``fps`` is measured from them; otherwise
+(``frame_0001.png``, ``1.png``, ``2.png``, ...) frame ``i`` gets ``t_ns = round(i * 1e9 / fps)``.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from ..errors import FormatError, InputError
+from ..types import Frame
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+MIN_NAME_STEP_NS = 1_000_000
+
+
+def check_resize(resize) -> tuple[int, int] | None:
+    """Validate a ``(width, height)`` resize argument (None keeps the native size)."""
+    if resize is None:
+        return None
+    try:
+        width, height = (int(v) for v in resize)
+    except (TypeError, ValueError):
+        raise InputError(f"resize: expected (width, height), got {resize!r}") from None
+    if width <= 0 or height <= 0:
+        raise InputError(f"resize: expected positive (width, height), got {resize!r}")
+    return width, height
+
+
+def prepare_image(bgr: np.ndarray, resize: tuple[int, int] | None, gray: bool) -> np.ndarray:
+    """OpenCV BGR pixels -> the frame's RGB or gray uint8, resized (area interpolation) when asked.
+
+    Shape: ``(H, W, 3)`` -> ``(h, w, 3)`` or ``(h, w)``.
+    """
+    if resize is not None and (bgr.shape[1], bgr.shape[0]) != resize:
+        bgr = cv2.resize(bgr, resize, interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY if gray else cv2.COLOR_BGR2RGB)
+
+
+def natural_key(name: str) -> list:
+    """Sort key putting ``img2`` before ``img10``."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+
+
+def _stamps_from_names(paths: list[Path]) -> np.ndarray | None:
+    if not all(p.stem.isdigit() for p in paths):
+        return None
+    stamps = np.array([int(p.stem) for p in paths], dtype=np.int64)
+    steps = np.diff(stamps)
+    if np.any(steps <= 0) or (len(steps) and np.median(steps) < MIN_NAME_STEP_NS):
+        return None
+    return stamps
+
+
+class ImageFolderSource:
+    """Images of a folder (png, jpg, jpeg, bmp, tif) as :class:`Frame` s. See the module docstring for times.
+
+    Args:
+        path: the folder.
+        fps: frame rate used for times when the names are not nanosecond stamps.
+        resize: ``(width, height)`` of the frames, or None for the native size.
+        gray: ``(H, W)`` gray frames instead of ``(H, W, 3)`` RGB.
+
+    Attributes:
+        paths: the image files in order; t_ns: ``(N,)`` int64 frame times; fps; resize; gray;
+        native_resolution: ``(width, height)`` of the first image; timestamps_from_names: bool.
+    """
+
+    def __init__(self, path: str | Path, fps: float = 10.0, resize: tuple[int, int] | None = None,
+                 gray: bool = False):
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise InputError(f"{self.path}: not a folder of images")
+        if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
+            raise InputError(f"fps: expected a positive number, got {fps!r}")
+        self.resize = check_resize(resize)
+        self.gray = gray
+        self.paths = sorted((p for p in self.path.iterdir()
+                             if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES), key=lambda p: natural_key(p.name))
+        if not self.paths:
+            raise InputError(f"{self.path}: no image files ({', '.join(IMAGE_SUFFIXES)})")
+        stamps = _stamps_from_names(self.paths)
+        self.timestamps_from_names = stamps is not None
+        if stamps is not None:
+            self.t_ns = stamps
+            self.fps = 1e9 / float(np.median(np.diff(stamps))) if len(stamps) > 1 else float(fps)
+        else:
+            self.fps = float(fps)
+            self.t_ns = np.array([round(i * 1e9 / self.fps) for i in range(len(self.paths))], dtype=np.int64)
+        first = self._read_bgr(0)
+        self.native_resolution = (first.shape[1], first.shape[0])
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """``(width, height)`` of the frames this source yields."""
+        return self.resize or self.native_resolution
+
+    def _read_bgr(self, index: int) -> np.ndarray:
+        path = self.paths[index]
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise FormatError(path, "unreadable image")
+        if index and self.resize is None and (bgr.shape[1], bgr.shape[0]) != self.native_resolution:
+            raise FormatError(path, f"image is {bgr.shape[1]}x{bgr.shape[0]}, the first image is "
+                                    f"{self.native_resolution[0]}x{self.native_resolution[1]}; "
+                                    "pass resize to use images of mixed sizes")
+        return bgr
+
+    def image(self, index: int) -> np.ndarray:
+        """Frame ``index``'s pixels. Shape: ``(H, W, 3)`` RGB or ``(H, W)`` gray uint8."""
+        if not 0 <= index < len(self):
+            raise InputError(f"{self.path}: image index {index} out of range 0..{len(self) - 1}")
+        return prepare_image(self._read_bgr(index), self.resize, self.gray)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield Frame(i, int(self.t_ns[i]), self.image(i))
+
+    def summary(self) -> dict:
+        """Plain-type facts for ``keyshot info``."""
+        return {
+            "format": "images",
+            "path": str(self.path),
+            "frames": len(self),
+            "rate_hz": self.fps,
+            "duration_s": (int(self.t_ns[-1]) - int(self.t_ns[0])) / 1e9,
+            "resolution": list(self.resolution),
+            "native_resolution": list(self.native_resolution),
+            "timestamps_from_names": self.timestamps_from_names,
+        }

@@ -1,0 +1,46 @@
+"""``open_sequence``: one entry point for a EuRoC folder, a video file or a folder of images."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterator, Protocol, runtime_checkable
+
+from ..errors import InputError
+from ..types import Frame
+from .euroc import EurocSequence
+from .images import ImageFolderSource
+from .video import VideoSource
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """What every source offers: iteration over :class:`Frame` s in time order, ``fps``, ``resize``
+    (``(width, height)`` or None) and ``summary()``; ``len()`` is the frame count where known."""
+
+    fps: float
+    resize: tuple[int, int] | None
+
+    def __iter__(self) -> Iterator[Frame]: ...
+
+    def summary(self) -> dict: ...
+
+
+def open_sequence(path: str | Path, *, resize: tuple[int, int] | None = None, gray: bool | None = None,
+                  fps: float = 10.0) -> EurocSequence | VideoSource | ImageFolderSource:
+    """Open ``path`` as the source it is.
+
+    * a folder named ``mav0`` or holding ``mav0/``: :class:`EurocSequence` (gray by default; ``resize`` is
+      refused because the calibration belongs to the native size);
+    * any other folder: :class:`ImageFolderSource` (RGB by default; ``fps`` when names are not ns stamps);
+    * a file: :class:`VideoSource` (RGB by default).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    if path.is_dir():
+        if path.name == "mav0" or (path / "mav0").is_dir():
+            if resize is not None:
+                raise InputError(f"{path}: resize is not supported for EuRoC sequences "
+                                 "(their calibration is for the native image size)")
+            return EurocSequence(path, gray=True if gray is None else gray)
+        return ImageFolderSource(path, fps=fps, resize=resize, gray=bool(gray))
+    return VideoSource(path, resize=resize, gray=bool(gray))

@@ -26,7 +26,7 @@ def _segment_sheet(sequence: SyntheticSequence, path: Path) -> list[dict]:
     thumbs = []
     for seg in segments:
         middle = (seg["start"] + seg["end"]) // 2
-        image = sequence.euroc.image("cam0", middle)
+        image = sequence.euroc.image("cam0", middle, gray=False)
         if image.ndim == 2:
             image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
         h = int(round(image.shape[0] * THUMB_WIDTH / image.shape[1]))

@@ -51,7 +51,7 @@ def test_handheld_folder_layout_and_labels(handheld):
     t_ns = np.array([int(r[0]) for r in rows])
     assert len(rows) == 40 and np.all(np.diff(t_ns) == 100_000_000)
     assert all((out / "mav0/cam0/data" / r[1]).is_file() for r in rows)
-    image = seq.euroc.image("cam0", 0)
+    image = seq.euroc.image("cam0", 0, gray=False)
     assert image.shape == (384, 512, 3) and image.std() > 10
 
 

@@ -330,7 +330,8 @@ class EurocSequence:
             raise InputError(f"{self.mav0}: frame range {start}:{stop} outside 0..{n}")
         return range(start, min(stop, n))
 
-    def _imu_before(self, index: int) -> ImuSamples:
+    def imu_before(self, index: int) -> ImuSamples:
+        """IMU samples since the previous cam0 frame (all samples up to the first frame for index 0)."""
         if len(self.imu) == 0:
             return self.imu
         t = int(self.cam0_t_ns[index])
@@ -341,7 +342,7 @@ class EurocSequence:
         """cam0 frames ``start <= index < stop`` with the IMU samples since the previous frame attached."""
         gray = self.gray if gray is None else gray
         for i in self._frame_range(start, stop):
-            yield Frame(i, int(self.cam0_t_ns[i]), self.image("cam0", i, gray), self._imu_before(i))
+            yield Frame(i, int(self.cam0_t_ns[i]), self.image("cam0", i, gray), self.imu_before(i))
 
     def stereo_partner(self, index: int) -> int | None:
         """Index of the cam1 frame paired with cam0 frame ``index``, or None (no cam1 image within tolerance)."""
@@ -362,7 +363,7 @@ class EurocSequence:
         for i in self._frame_range(start, stop):
             j = self.stereo_partner(i)
             right = None if j is None else self.image("cam1", j, gray)
-            yield StereoFrame(i, int(self.cam0_t_ns[i]), self.image("cam0", i, gray), right, self._imu_before(i))
+            yield StereoFrame(i, int(self.cam0_t_ns[i]), self.image("cam0", i, gray), right, self.imu_before(i))
 
     def summary(self) -> dict:
         """Plain-type facts for ``keyshot info``."""

@@ -77,7 +77,10 @@ class SyntheticSequence:
         rows = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
         if rows.shape[1] != 8:
             raise FormatError(path, f"expected 8 columns, got {rows.shape[1]}")
-        return LandmarkMap(rows[:, 0].astype(np.int64), rows[:, 1:4], rows[:, 4:7], rows[:, 7].astype(np.int64))
+        ids = rows[:, 0].astype(np.int64)
+        if not np.array_equal(ids, np.arange(len(ids))):
+            raise FormatError(path, "landmark ids must be 0..N-1 in order")
+        return LandmarkMap(ids, rows[:, 1:4], rows[:, 4:7], rows[:, 7].astype(np.int64))
 
     @cached_property
     def _observations(self) -> dict:

@@ -27,11 +27,11 @@ def read_tum(path: str | Path) -> Trajectory:
     rows = csvio.read_rows(path, delimiter=None, widths=8)
     t_ns = np.array([csvio.seconds_to_ns(path, line, fields[0]) for line, fields in rows], dtype=np.int64)
     lines = np.array([line for line, _ in rows], dtype=int)
-    keep = csvio.first_of_duplicates(path, t_ns, lines)
-    rows, lines = [rows[i] for i in keep], lines[keep]
+    # Validate every row before dropping duplicate times, so a malformed duplicate is still reported.
     values = csvio.float_columns(path, rows, 1, 7, ["tx", "ty", "tz", "qx", "qy", "qz", "qw"])
     quat_wxyz = csvio.unit_quaternions(path, values[:, [6, 3, 4, 5]], lines)
-    return Trajectory(t_ns[keep], values[:, :3].copy(), quat_wxyz)
+    keep = csvio.first_of_duplicates(path, t_ns, lines)
+    return Trajectory(t_ns[keep], values[keep, :3].copy(), quat_wxyz[keep])
 
 
 def _text_num(x: float) -> str:

@@ -86,7 +86,8 @@ def build_world(config: SynthConfig, config_path: str | Path | None = None) -> W
         gt_path = resolve_data_path(playback.groundtruth, config_path)
         trajectory = euroc_playback(playback, gt_path)
         room_min, room_max = room_bounds_enclosing(trajectory, playback.room_margin_m)
-        scene = build_room_scene(config.scene, rng_scene, room_min, room_max)
+        flight_xyz = trajectory.position(np.linspace(trajectory.start_ns, trajectory.end_ns, 500).astype(np.int64))
+        scene = build_room_scene(config.scene, rng_scene, room_min, room_max, keep_clear_xyz=flight_xyz)
         n_frames = int((trajectory.end_ns - trajectory.start_ns) * fps // 1e9) + 1
         labels = {"frames": n_frames, "fps": fps,
                   "segments": [{"start": 0, "end": n_frames - 1, "kind": "flight", "item": None}],
@@ -134,7 +135,8 @@ def _render_cameras(world: World, writer: EurocWriter, landmarks, rng_noise, pro
             depth = out.depth.numpy()
             quad_index = out.quad_index.numpy()
             for k in range(len(images)):
-                index, uv, z = visible_landmarks(landmarks, T_world_cam[k], camera, depth[k])
+                index, uv, z = visible_landmarks(landmarks, T_world_cam[k], camera, depth[k],
+                                                 quad_index_map=quad_index[k])
                 frame = np.full(len(index), start + k)
                 observations.append(np.column_stack([frame, landmarks.ids[index], uv, z]))
                 item_in_view.append(_item_in_view(quad_index[k], quad_items))

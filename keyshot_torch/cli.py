@@ -42,6 +42,20 @@ def cmd_info(args: argparse.Namespace) -> None:
         _print_summary(summary)
 
 
+def cmd_selectors(args: argparse.Namespace) -> None:
+    from .selectors import format_selectors
+
+    print(format_selectors(), end="")
+
+
+def cmd_select(args: argparse.Namespace) -> None:
+    from .selection import select_command
+
+    summary = select_command(args.sequence, args.selector, args.config, args.front_end, args.out,
+                             progress=not args.quiet)
+    _print_summary(summary)
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     from .demo import run_demo
 
@@ -86,6 +100,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("info", cmd_info, "Summarise a EuRoC folder, a video file or an image folder.")
     p.add_argument("path", type=Path, metavar="PATH")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    p = add("selectors", cmd_selectors, "List the registered key-frame selectors with their parameters and defaults.")
+
+    p = add("select", cmd_select, "Run one key-frame selector over a sequence; writes keyframes.csv "
+            "(t_ns,frame_index,reason) and stats.csv (per-frame stats) to --out.")
+    p.add_argument("sequence", type=Path, metavar="SEQUENCE", help="a synthetic world folder or a EuRoC folder")
+    p.add_argument("--selector", required=True, help="selector name (see `keyshot selectors`)")
+    p.add_argument("--config", type=Path, default=None, help="YAML mapping of the selector's parameters")
+    p.add_argument("--front-end", choices=("oracle", "stereo"), default="oracle",
+                   help="oracle: ground truth of a synthetic world; stereo: the real stereo tracker")
+    p.add_argument("--out", type=Path, default=None, help="output folder (nothing is written without it)")
 
     p = add("demo", cmd_demo, "Run the whole mission on an embedded default and write an index of results.")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")

@@ -34,7 +34,7 @@ def cmd_synth(args: argparse.Namespace) -> None:
 def cmd_info(args: argparse.Namespace) -> None:
     from .sources.open import open_sequence
 
-    source = open_sequence(args.path)
+    source = open_sequence(args.path, allow_missing=args.allow_missing)
     summary = source.summary()
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("info", cmd_info, "Summarise a EuRoC folder, a video file or an image folder.")
     p.add_argument("path", type=Path, metavar="PATH")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--allow-missing", action="store_true",
+                   help="skip EuRoC cam0 rows whose image file is missing instead of failing")
 
     p = add("selectors", cmd_selectors, "List the registered key-frame selectors with their parameters and defaults.")
 

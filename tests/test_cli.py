@@ -77,13 +77,15 @@ def test_info_non_monotonic_timestamp(capsys, tmp_path):
     assert_one_line_error(code, err, "data.csv:4")
 
 
-def test_missing_image_is_reported_not_fatal(capsys, tmp_path):
+def test_missing_image_names_file_and_line_unless_allowed(capsys, tmp_path):
     seq = small_euroc_copy(tmp_path)
-    first = sorted((seq / "mav0/cam0/data").iterdir())[0]
-    first.unlink()
-    code, out, err = run(capsys, "info", seq)
+    second = sorted((seq / "mav0/cam0/data").iterdir())[1]
+    second.unlink()
+    code, _, err = run(capsys, "info", seq)
+    assert_one_line_error(code, err, "data.csv:3", second.name, "does not exist")
+    code, out, err = run(capsys, "info", seq, "--allow-missing")
     assert code == 0, err
-    assert "missing" in out and "1" in out
+    assert "missing_images      1" in out and "frames              4" in out
 
 
 def test_synth_unknown_config_key(capsys, tmp_path):

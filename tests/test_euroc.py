@@ -361,7 +361,10 @@ def test_missing_images_are_reported_and_skipped(broken):
     t = [int(r[0]) for r in plain_csv(cam0 / "data.csv")]
     (cam0 / "data" / f"{t[1]}.png").unlink()
     (cam1 / "data" / f"{t[2]}.png").unlink()
-    seq = EurocSequence(broken)
+    with pytest.raises(FormatError, match="does not exist") as info:
+        EurocSequence(broken)
+    assert info.value.line == 3 and info.value.path == cam0 / "data.csv"
+    seq = EurocSequence(broken, allow_missing_cam0=True)
     assert [(c, tt) for c, tt, _ in seq.missing_images] == [("cam0", t[1]), ("cam1", t[2])]
     assert seq.cam0_t_ns.tolist() == [t[0], t[2]] and len(seq) == 2
     frames = list(seq.frames())

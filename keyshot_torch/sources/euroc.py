@@ -4,9 +4,11 @@ Small things (csv indexes, sensor.yaml files, IMU, ground truth) are parsed eage
 read lazily. Choices this reader makes:
 
 * Only cam0 is required. cam1, imu0 and state_groundtruth_estimate0 are optional (``None`` / empty).
-* A data.csv row whose image file is absent is listed in :attr:`EurocSequence.missing_images` and skipped:
+* A cam0 data.csv row whose image file is absent is a :class:`FormatError` naming the csv line, unless
+  ``allow_missing_cam0=True``: then it is listed in :attr:`EurocSequence.missing_images` and skipped, and
   ``cam0_t_ns``, ``len()``, ``frames()`` and ``image("cam0", i)`` all index the cam0 frames that *have* an
-  image. A sequence with no cam0 image at all raises :class:`InputError`.
+  image. Missing cam1 images are always listed and skipped (the real EuRoC V1_01 ships such rows). A sequence
+  with no cam0 image at all raises :class:`InputError`.
 * IMU attached to a frame: the samples with ``t_prev < t <= t_frame``, where ``t_prev`` is the previous
   frame with an image (so no sample is lost around a skipped frame); the first frame gets every sample up to
   and including its own time. ``frames(start=k)`` attaches the same samples as a full pass would.
@@ -262,7 +264,8 @@ class EurocSequence:
 
     resize = None
 
-    def __init__(self, path: str | Path, *, gray: bool = True, stereo_tolerance_ns: int = 1_000_000):
+    def __init__(self, path: str | Path, *, gray: bool = True, stereo_tolerance_ns: int = 1_000_000,
+                 allow_missing_cam0: bool = False):
         self.mav0 = find_mav0(path)
         self.root = self.mav0.parent
         self.gray = gray
@@ -271,7 +274,7 @@ class EurocSequence:
         if not (self.mav0 / "cam0").is_dir():
             raise InputError(f"{self.mav0}: no cam0 folder; a EuRoC sequence needs at least cam0")
         self.cam0 = read_camera_yaml(self.mav0 / "cam0" / "sensor.yaml")
-        self.cam0_t_ns, self._cam0_paths = self._read_camera_index("cam0")
+        self.cam0_t_ns, self._cam0_paths = self._read_camera_index("cam0", allow_missing_cam0)
         if len(self.cam0_t_ns) == 0:
             raise InputError(f"{self.mav0 / 'cam0'}: no cam0 image exists (data.csv lists "
                              f"{len(self.missing_images)} missing files)")
@@ -293,9 +296,15 @@ class EurocSequence:
             self.groundtruth_velocities = gt.velocities_xyz
             self.groundtruth_gyro_bias, self.groundtruth_accel_bias = gt.gyro_bias, gt.accel_bias
 
-    def _read_camera_index(self, name: str) -> tuple[np.ndarray, list[Path]]:
-        t_ns, paths, _ = read_image_index(self.mav0 / name / "data.csv")
+    def _read_camera_index(self, name: str, allow_missing: bool = True) -> tuple[np.ndarray, list[Path]]:
+        csv_path = self.mav0 / name / "data.csv"
+        t_ns, paths, lines = read_image_index(csv_path)
         present = np.array([p.is_file() for p in paths], dtype=bool)
+        if not allow_missing and not present.all() and present.any():
+            k = int(np.argmin(present))
+            raise FormatError(csv_path, f"image {paths[k]} listed here does not exist "
+                                        f"({int((~present).sum())} missing; allow missing images to skip them)",
+                              lines[k])
         self.missing_images += [(name, int(t), p) for t, p, ok in zip(t_ns, paths, present) if not ok]
         return t_ns[present], [p for p, ok in zip(paths, present) if ok]
 

@@ -25,11 +25,12 @@ class FrameSource(Protocol):
 
 
 def open_sequence(path: str | Path, *, resize: tuple[int, int] | None = None, gray: bool | None = None,
-                  fps: float = 10.0) -> EurocSequence | VideoSource | ImageFolderSource:
+                  fps: float = 10.0, allow_missing: bool = False) -> EurocSequence | VideoSource | ImageFolderSource:
     """Open ``path`` as the source it is.
 
     * a folder named ``mav0`` or holding ``mav0/``: :class:`EurocSequence` (gray by default; ``resize`` is
-      refused because the calibration belongs to the native size);
+      refused because the calibration belongs to the native size; ``allow_missing`` skips cam0 rows whose
+      image is missing instead of raising);
     * any other folder: :class:`ImageFolderSource` (RGB by default; ``fps`` when names are not ns stamps);
     * a file: :class:`VideoSource` (RGB by default).
     """
@@ -41,6 +42,6 @@ def open_sequence(path: str | Path, *, resize: tuple[int, int] | None = None, gr
             if resize is not None:
                 raise InputError(f"{path}: resize is not supported for EuRoC sequences "
                                  "(their calibration is for the native image size)")
-            return EurocSequence(path, gray=True if gray is None else gray)
+            return EurocSequence(path, gray=True if gray is None else gray, allow_missing_cam0=allow_missing)
         return ImageFolderSource(path, fps=fps, resize=resize, gray=bool(gray))
     return VideoSource(path, resize=resize, gray=bool(gray))

@@ -49,11 +49,21 @@ def cmd_selectors(args: argparse.Namespace) -> None:
 
 
 def cmd_select(args: argparse.Namespace) -> None:
-    from .selection import select_command
+    from .commands.select import select_command
 
     summary = select_command(args.sequence, args.selector, args.config, args.front_end, args.out,
                              progress=not args.quiet)
     _print_summary(summary)
+
+
+def cmd_ate(args: argparse.Namespace) -> None:
+    from .commands.ate import ate_command
+
+    stats = ate_command(args.ref, args.est, align=args.align, max_diff_s=args.max_diff, plot=args.plot)
+    if args.json:
+        print(json.dumps(stats))
+    else:
+        _print_summary(stats)
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
@@ -113,6 +123,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--front-end", choices=("oracle", "stereo"), default="oracle",
                    help="oracle: ground truth of a synthetic world; stereo: the real stereo tracker")
     p.add_argument("--out", type=Path, default=None, help="output folder (nothing is written without it)")
+
+    p = add("ate", cmd_ate, "Absolute trajectory error of EST against REF (TUM, EuRoC csv or KITTI files, "
+            "or a EuRoC folder's ground truth), with evo's definitions.")
+    p.add_argument("ref", type=Path, metavar="REF", help="reference trajectory")
+    p.add_argument("est", type=Path, metavar="EST", help="estimated trajectory")
+    p.add_argument("--align", choices=("se3", "sim3", "posyaw", "none"), default="se3",
+                   help="Umeyama alignment of EST onto REF (posyaw: yaw about gravity + translation)")
+    p.add_argument("--max-diff", type=float, default=0.01,
+                   help="largest timestamp difference (s) of associated poses; KITTI rows pair by index")
+    p.add_argument("--plot", type=Path, default=None, help="write a PNG: top view and error over time")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = add("demo", cmd_demo, "Run the whole mission on an embedded default and write an index of results.")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")

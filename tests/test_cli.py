@@ -1,6 +1,7 @@
 """The CLI contract: one-line errors naming what is wrong, exit code 2, no half-written output."""
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -123,3 +124,24 @@ def test_help_lists_defaults(capsys, command):
         main([command, "--help"])
     assert exc.value.code == 0
     assert "--quiet" in capsys.readouterr().out
+
+
+def test_ate_json_matches_published_fr2_desk_figures(capsys, tmp_path):
+    folder = shared_path("tum_fr2_desk")
+    plot = tmp_path / "ate.png"
+    code, out, err = run(capsys, "ate", folder / "fr2_desk_groundtruth.txt", folder / "fr2_desk_ORB.txt",
+                         "--json", "--plot", plot)
+    assert code == 0, err
+    stats = json.loads(out)
+    assert set(stats) >= {"rmse", "mean", "median", "std", "min", "max", "count", "scale"}
+    assert abs(stats["rmse"] - 0.008119) < 1e-6 and abs(stats["mean"] - 0.007492) < 1e-6
+    assert abs(stats["median"] - 0.007415) < 1e-6 and stats["scale"] == 1.0
+    assert plot.stat().st_size > 10_000
+
+
+def test_ate_without_overlap_is_one_line(capsys, tmp_path):
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    a.write_text("".join(f"{t}.0 {t} 0 0 0 0 0 1\n" for t in range(10)))
+    b.write_text("".join(f"{t + 100}.0 {t} 0 0 0 0 0 1\n" for t in range(10)))
+    code, _, err = run(capsys, "ate", a, b)
+    assert_one_line_error(code, err, "overlap")

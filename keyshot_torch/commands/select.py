@@ -16,11 +16,11 @@ from typing import Iterator
 
 from tqdm import tqdm
 
-from .config import load_yaml
-from .errors import InputError
-from .selectors import make_selector
-from .selectors.base import Selector
-from .types import Decision, FrameObservation
+from ..config import load_yaml
+from ..errors import InputError
+from ..selectors import make_selector
+from ..selectors.base import Selector
+from ..types import Decision, FrameObservation
 
 FRONT_ENDS = ("oracle", "stereo")
 
@@ -49,16 +49,16 @@ def observations_for(path: str | Path, front_end: str) -> tuple[Iterator[FrameOb
         raise InputError(f"unknown front end {front_end!r}; expected one of {', '.join(FRONT_ENDS)}")
     path = Path(path)
     if front_end == "oracle":
-        from .sources.synthetic import SyntheticSequence
-        from .tracking.oracle import oracle_observations
+        from ..sources.synthetic import SyntheticSequence
+        from ..tracking.oracle import oracle_observations
 
         if not (path / "labels.json").is_file():
             raise InputError(f"{path}: the oracle front end needs a synthetic world folder (from `keyshot synth`); "
                              "use --front-end stereo for recorded data")
         sequence = SyntheticSequence(path)
         return oracle_observations(sequence), len(sequence.euroc)
-    from .sources.euroc import EurocSequence
-    from .tracking.frontend import stereo_observations
+    from ..sources.euroc import EurocSequence
+    from ..tracking.frontend import stereo_observations
 
     sequence = EurocSequence(path)
     poses = "groundtruth" if sequence.groundtruth is not None else None

@@ -1,0 +1,24 @@
+"""``keyshot ate REF EST``: absolute trajectory error like ``evo_ape``, with an optional plot."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..evaluation.ate import align_estimate, ate
+from ..evaluation.trajectory import read_trajectory
+
+
+def ate_command(ref_path: str | Path, est_path: str | Path, align: str = "se3", max_diff_s: float = 0.01,
+                plot: str | Path | None = None) -> dict:
+    """ATE statistics of ``est_path`` against ``ref_path`` (TUM, EuRoC csv or KITTI, guessed per file).
+
+    Returns:
+        the ``--json`` object: ``rmse, mean, median, std, min, max, count, scale`` and ``alignment``.
+    """
+    ref = read_trajectory(ref_path)
+    est = read_trajectory(est_path)
+    stats = ate(ref, est, align=align, max_diff_s=max_diff_s)
+    if plot is not None:
+        from ..evaluation.plots import plot_trajectories
+
+        plot_trajectories(ref, align_estimate(ref, est, align=align, max_diff_s=max_diff_s), stats, plot)
+    return stats.to_dict()

@@ -21,7 +21,7 @@ THUMB_WIDTH = 256
 
 
 def _segment_sheet(sequence: SyntheticSequence, path: Path) -> list[dict]:
-    """One middle frame of every labelled segment, side by side, written as a JPEG contact sheet."""
+    """One middle frame of every labelled segment, side by side, written as a PNG contact sheet."""
     segments = sequence.labels["segments"]
     thumbs = []
     for seg in segments:
@@ -42,7 +42,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
     world_dir = out / "handheld"
     summary = generate_world(load_config(SynthConfig), world_dir, overwrite=True, progress=progress)
     sequence = SyntheticSequence(world_dir)
-    segments = _segment_sheet(sequence, out / "segments.jpg")
+    segments = _segment_sheet(sequence, out / "segments.png")
     rows = "".join(f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(str(v))}</td></tr>"
                    for k, v in summary.items())
     seg_rows = "".join(f"<tr><td>{s['start']}</td><td>{s['end']}</td><td>{s['kind']}</td><td>{s['item']}</td></tr>"
@@ -53,7 +53,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
 <h2>Synthetic hand-held investigation</h2><p>EuRoC ASL folder: <code>handheld/mav0</code>,
 labels: <a href="handheld/labels.json">labels.json</a></p>
 <table>{rows}</table>
-<h3>One frame per labelled segment</h3><img src="segments.jpg" alt="segments">
+<h3>One frame per labelled segment</h3><img src="segments.png" alt="segments">
 <table><tr><th>start</th><th>end</th><th>kind</th><th>item</th></tr>{seg_rows}</table>
 <p>Revisits: <code>{html.escape(json.dumps(sequence.labels['revisits']))}</code></p>
 </body></html>"""

@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import KeyshotError
+from .errors import InputError, KeyshotError
 
 EXIT_BAD_INPUT = 2
 
@@ -40,6 +40,26 @@ def cmd_info(args: argparse.Namespace) -> None:
         print(json.dumps(summary, indent=2))
     else:
         _print_summary(summary)
+
+
+def cmd_video(args: argparse.Namespace) -> None:
+    from .commands.video import video_command
+
+    _print_summary(video_command(args.input, args.out, config_path=args.config, progress=not args.quiet,
+                                 overwrite=args.overwrite))
+
+
+def cmd_score(args: argparse.Namespace) -> None:
+    from .commands.score import score_command, score_many_command
+
+    if len(args.pairs) % 2:
+        raise InputError("score: expected RUN_DIR LABELS pairs, got an odd number of paths")
+    pairs = list(zip(args.pairs[::2], args.pairs[1::2]))
+    baselines = not args.no_baselines
+    if len(pairs) == 1:
+        print(score_command(*pairs[0], tolerance=args.tolerance, baselines=baselines))
+    else:
+        print(score_many_command(pairs, tolerance=args.tolerance, baselines=baselines))
 
 
 def cmd_selectors(args: argparse.Namespace) -> None:
@@ -112,6 +132,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--allow-missing", action="store_true",
                    help="skip EuRoC cam0 rows whose image file is missing instead of failing")
+
+    p = add("video", cmd_video, "The key-shot method on a video file, image folder or EuRoC folder (cam0): "
+            "segments, key-shots, key-frames, revisits; writes keyshots.json, frames.csv, images, plots, report.html.")
+    p.add_argument("input", type=Path, metavar="INPUT")
+    p.add_argument("--out", type=Path, required=True, help="run folder (must not exist or be empty)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="YAML of KeyShotConfig (default: the method's published values)")
+    p.add_argument("--overwrite", action="store_true", help="replace the run folder if it exists")
+
+    p = add("score", cmd_score, "Score key-shot runs against labels.json (segment boundaries, revisits) beside "
+            "PySceneDetect and uniform sampling.")
+    p.add_argument("pairs", type=Path, nargs="+", metavar="RUN_DIR LABELS",
+                   help="one or more pairs of a run folder and its labels.json (several pairs add a mean table)")
+    p.add_argument("--tolerance", type=int, default=5, help="boundary tolerance in frames")
+    p.add_argument("--no-baselines", action="store_true", help="skip PySceneDetect and uniform sampling")
 
     p = add("selectors", cmd_selectors, "List the registered key-frame selectors with their parameters and defaults.")
 

@@ -1,0 +1,152 @@
+"""Throughput of `keyshot video` end to end against decode-only and PySceneDetect's AdaptiveDetector.
+
+On the real hand-held video (``../shared/data/video/cockatoo_handheld.mp4``, 280 frames 1280x720) and on a
+synthetic investigation (generated with ``keyshot synth`` when absent; its EuRoC cam0 PNGs are also written
+once to an MJPG video so PySceneDetect, which reads video files only, sees the same frames):
+
+(a) decode only: OpenCV, at the native size and resized to 512x384 (area interpolation);
+(b) the key-shot pipeline, decode included (decoding and the conversion to the working gray size in a second
+    thread, as `keyshot video` runs it), without the report; and the whole `keyshot video` command with it;
+(c) PySceneDetect AdaptiveDetector (defaults) end to end: open_video + SceneManager.detect_scenes.
+
+All in one run; compare the ratios, not the absolute numbers (shared 2-core machine).
+
+    .venv/bin/python benchmarks/bench_keyshot_throughput.py [--synthetic DIR] [--repeats 1]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+REAL_VIDEO = PROJECT_ROOT / ".." / "shared" / "data" / "video" / "cockatoo_handheld.mp4"
+WORKING_SIZE = (512, 384)
+
+
+def timed(fn, repeats: int) -> tuple[float, int]:
+    """Median seconds of ``fn()`` over ``repeats`` calls and the frame count it returns."""
+    seconds, frames = [], 0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        frames = fn()
+        seconds.append(time.perf_counter() - start)
+    return statistics.median(seconds), frames
+
+
+def decode_video(path: Path, resize: tuple[int, int] | None = None) -> int:
+    capture = cv2.VideoCapture(str(path))
+    frames = 0
+    while True:
+        ok, bgr = capture.read()
+        if not ok:
+            break
+        if resize is not None:
+            cv2.resize(bgr, resize, interpolation=cv2.INTER_AREA)
+        frames += 1
+    capture.release()
+    return frames
+
+
+def decode_source(path: Path) -> int:
+    from keyshot_torch.sources.open import open_sequence
+
+    return sum(1 for _ in open_sequence(path))
+
+
+def keyshot_pipeline(path: Path) -> int:
+    """The streaming pipeline over the source as `keyshot video` drives it, without writing anything."""
+    from keyshot_torch.commands.video import keyshot_pipeline_for, prefetch
+    from keyshot_torch.sources.open import open_sequence
+
+    source = open_sequence(path)
+    pipeline, prepare = keyshot_pipeline_for(source)
+    frames = 0
+    for frame in prefetch(prepare(frame) for frame in source):
+        pipeline.process(frame)
+        frames += 1
+    pipeline.flush()
+    pipeline.result()
+    return frames
+
+
+def keyshot_video(path: Path) -> int:
+    from keyshot_torch.commands.video import video_command
+
+    with tempfile.TemporaryDirectory(prefix="keyshot-bench-") as tmp:
+        return video_command(path, Path(tmp) / "run", progress=False)["frames"]
+
+
+def scenedetect_adaptive(path: Path) -> int:
+    from keyshot_torch.evaluation.scenedetect_baseline import video_boundaries
+
+    return video_boundaries(path, "adaptive")[1]
+
+
+def synthetic_inputs(folder: Path) -> tuple[Path, Path]:
+    """The synthetic EuRoC folder (generated when absent) and its MJPG copy."""
+    if not (folder / "labels.json").is_file():
+        print(f"generating a synthetic investigation in {folder} (a few minutes) ...", flush=True)
+        subprocess.run([sys.executable, "-m", "keyshot_torch.cli", "synth", str(folder), "--seed", "1", "--quiet"],
+                       check=True)
+    video = folder.with_name(folder.name + "_cam0.avi")
+    if not video.is_file():
+        from keyshot_torch.evaluation.scenedetect_baseline import write_temporary_video
+
+        write_temporary_video(folder, video)
+    return folder, video
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--synthetic", type=Path, default=Path(tempfile.gettempdir()) / "keyshot-bench-synth-seed1",
+                        help="synthetic world folder (generated with `keyshot synth --seed 1` when absent)")
+    parser.add_argument("--repeats", type=int, default=1, help="runs per measurement (median)")
+    args = parser.parse_args()
+
+    inputs = []
+    if REAL_VIDEO.is_file():
+        inputs.append(("cockatoo_handheld.mp4", REAL_VIDEO.resolve(), None))
+    else:
+        print(f"skipping the real video: {REAL_VIDEO} is absent")
+    euroc, mjpg = synthetic_inputs(args.synthetic)
+    inputs.append(("synthetic (MJPG of cam0)", mjpg, euroc))
+
+    rows = []
+    for name, video, folder in inputs:
+        measures = {
+            "decode (OpenCV, native)": lambda v=video: decode_video(v),
+            "decode + resize 512x384": lambda v=video: decode_video(v, WORKING_SIZE),
+            "keyshot pipeline (decode incl.)": lambda v=video: keyshot_pipeline(v),
+            "keyshot video (with report)": lambda v=video: keyshot_video(v),
+            "PySceneDetect AdaptiveDetector": lambda v=video: scenedetect_adaptive(v),
+        }
+        if folder is not None:
+            measures["decode (EuRoC PNG folder)"] = lambda f=folder: decode_source(f)
+            measures["keyshot pipeline on the PNG folder"] = lambda f=folder: keyshot_pipeline(f)
+        results = {}
+        for label, fn in measures.items():
+            seconds, frames = timed(fn, args.repeats)
+            results[label] = frames / seconds
+            print(f"  {name:26s} {label:36s} {frames:5d} frames {seconds:7.2f} s {frames / seconds:8.1f} frames/s",
+                  flush=True)
+        rows.append((name, results))
+
+    print("\nratios (frames/s of the key-shot pipeline end to end divided by ...)")
+    for name, results in rows:
+        ours = results["keyshot pipeline (decode incl.)"]
+        print(f"  {name}: / decode native {ours / results['decode (OpenCV, native)']:.3f}, "
+              f"/ decode+resize {ours / results['decode + resize 512x384']:.3f}, "
+              f"/ PySceneDetect adaptive {ours / results['PySceneDetect AdaptiveDetector']:.3f}; "
+              f"with report / PySceneDetect "
+              f"{results['keyshot video (with report)'] / results['PySceneDetect AdaptiveDetector']:.3f}")
+
+
+if __name__ == "__main__":
+    main()

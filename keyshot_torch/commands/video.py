@@ -1,0 +1,389 @@
+"""``keyshot video INPUT --out DIR``: the key-shot method over a video file, an image folder or a EuRoC folder
+(cam0), in one pass over the source, and its run folder.
+
+The run folder (written under a temporary name beside ``DIR`` and renamed when complete, so a failed run
+leaves nothing behind):
+
+* ``keyshots.json``, ``frames.csv``, ``similarity.npz`` (see :mod:`keyshot_torch.appearance.run_io`);
+* ``keyshots/segment_XXX_frame_YYYYY.jpg``: the key-shot of every segment, at the source's resolution;
+* ``thumbnails/frame_YYYYY.jpg``: both frames of every loop closure, small;
+* ``consistency.png``, ``similarity_matrix.png``, ``scene_similarity.png`` (:mod:`keyshot_torch.report.plots`);
+* ``report.html`` (:mod:`keyshot_torch.report.html`); ``keyshot_config.yaml``: the configuration used.
+
+Images come from the single decoding pass. A second thread decodes ahead of the analysis (both cores in
+use), encodes every frame as JPEG (full size and thumbnail) and converts the pipeline's copy to its working
+gray size. :class:`FrameKeeper` holds the last ``latency + margin`` encoded frames (bounded memory: about
+150 kB a 720p frame) and a sparse archive of thumbnails over the whole pass. The pipeline reports a key-frame
+at most its latency after the frame, and a segment's key-shot is one of its key-frames, so every key-frame's
+image is written as a candidate when its event arrives and the candidates a closed segment did not choose
+are deleted. A loop closure's matched frame (a key model's frame, far in the past) gets its thumbnail when
+the key model is stored if the pipeline exposes ``key_model_frames``, else the nearest archived thumbnail
+(named in the report when it is not the frame itself).
+"""
+from __future__ import annotations
+
+import os
+import queue
+import shutil
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import cv2
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from ..appearance.result import KeyShotResult
+from ..appearance.run_io import plain, write_keyshot_run
+from ..config import load_config, save_config
+from ..errors import InputError
+from ..report.html import REPORT_HTML, write_report
+from ..report.plots import write_plots
+from ..sources.open import open_sequence
+from ..types import Frame
+
+KEYSHOT_DIR = "keyshots"
+THUMBNAIL_DIR = "thumbnails"
+CONFIG_FILE = "keyshot_config.yaml"
+JPEG_QUALITY = 92
+THUMBNAIL_WIDTH = 240
+BUFFER_MARGIN = 8
+PREFETCH_FRAMES = 8
+
+
+def _bgr(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR if image.ndim == 2 else cv2.COLOR_RGB2BGR)
+
+
+def encode_jpeg(image: np.ndarray, width: int | None = None) -> bytes:
+    """JPEG bytes of an RGB or gray uint8 image, resized to ``width`` (aspect kept) when given.
+
+    Shape: ``(H, W)`` or ``(H, W, 3)``.
+    """
+    if width is not None and image.shape[1] > width:
+        height = max(1, round(image.shape[0] * width / image.shape[1]))
+        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+    ok, data = cv2.imencode(".jpg", _bgr(image), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise InputError(f"cannot encode an image of shape {image.shape} as JPEG")
+    return data.tobytes()
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    """A frame as the run folder stores it: full-size JPEG bytes and a thumbnail's JPEG bytes."""
+
+    index: int
+    jpeg: bytes
+    thumbnail: bytes
+
+
+def encode_frame(frame: Frame, thumbnail_width: int = THUMBNAIL_WIDTH) -> EncodedFrame:
+    return EncodedFrame(frame.index, encode_jpeg(frame.image), encode_jpeg(frame.image, thumbnail_width))
+
+
+class FrameKeeper:
+    """The last ``recent`` frames (JPEG bytes), and thumbnails of every ``stride``-th frame of the pass.
+
+    Memory is bounded: ``recent`` JPEG frames plus at most ``archive_size`` thumbnails; the stride doubles
+    (dropping every other archived thumbnail) whenever the archive would grow beyond that.
+    """
+
+    def __init__(self, recent: int, archive_size: int = 512):
+        if recent < 1 or archive_size < 2:
+            raise InputError(f"FrameKeeper: expected recent >= 1 and archive_size >= 2, got {recent}, {archive_size}")
+        self.recent = recent
+        self.archive_size = archive_size
+        self.stride = 1
+        self._frames: OrderedDict[int, EncodedFrame] = OrderedDict()
+        self._archive: dict[int, bytes] = {}
+
+    def add(self, frame: EncodedFrame) -> None:
+        self._frames[frame.index] = frame
+        while len(self._frames) > self.recent:
+            self._frames.popitem(last=False)
+        if frame.index % self.stride == 0:
+            self._archive[frame.index] = frame.thumbnail
+            if len(self._archive) > self.archive_size:
+                self.stride *= 2
+                self._archive = {i: data for i, data in self._archive.items() if i % self.stride == 0}
+
+    def image(self, index: int) -> bytes | None:
+        """Frame ``index`` as full-size JPEG bytes, when it is still among the recent ones."""
+        frame = self._frames.get(index)
+        return None if frame is None else frame.jpeg
+
+    def thumbnail(self, index: int) -> tuple[int, bytes] | None:
+        """``(stored frame, JPEG bytes)``: frame ``index`` itself when recent or archived, else the nearest
+        archived frame; None before any frame."""
+        if index in self._frames:
+            return index, self._frames[index].thumbnail
+        if index in self._archive:
+            return index, self._archive[index]
+        if not self._archive:
+            return None
+        nearest = min(self._archive, key=lambda i: (abs(i - index), i))
+        return nearest, self._archive[nearest]
+
+
+def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES) -> Iterator:
+    """Iterate ``items`` (e.g. decoded frames) produced in a background thread, at most ``depth`` ahead.
+
+    An exception of the source is raised in the consumer; leaving the loop early stops the thread.
+    """
+    buffer: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                buffer.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+            put(end)
+        except BaseException as exc:  # handed to the consumer
+            put(exc)
+
+    thread = threading.Thread(target=produce, name="keyshot-decode", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = buffer.get()
+            if item is end:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join()
+
+
+# ----------------------------------------------------------------------------------------- the pass
+
+class _Collector:
+    """Writes the images the report needs while the pipeline's events arrive.
+
+    Every key-frame is a key-shot candidate (a segment's key-shot is one of its key-frames, chosen when the
+    segment closes, possibly longer ago than the latency), so each key-frame's image is written when its event
+    arrives, and the candidates a closed segment did not choose are deleted. The frames of new key models (a
+    loop closure's matched frame is one) get a thumbnail at once when the pipeline exposes
+    ``key_model_frames``.
+    """
+
+    def __init__(self, run_dir: Path, keeper: FrameKeeper):
+        self.run_dir = run_dir
+        self.keeper = keeper
+        self.keyshot_files: dict[int, Path] = {}     # frame -> full-size image written
+        self.thumbnails: dict[int, tuple[int, Path]] = {}  # frame -> (stored frame, thumbnail file)
+        self._key_models_seen = 0
+        (run_dir / KEYSHOT_DIR).mkdir()
+        (run_dir / THUMBNAIL_DIR).mkdir()
+
+    def keyshot(self, frame: int) -> None:
+        if frame in self.keyshot_files:
+            return
+        jpeg = self.keeper.image(frame)
+        if jpeg is not None:
+            path = self.run_dir / KEYSHOT_DIR / f"frame_{frame:05d}.jpg"
+            path.write_bytes(jpeg)
+            self.keyshot_files[frame] = path
+
+    def close_segment(self, start: int, end: int, keyshot: int) -> None:
+        self.keyshot(keyshot)
+        for frame in [f for f in self.keyshot_files if start <= f <= end and f != keyshot]:
+            self.keyshot_files.pop(frame).unlink()
+
+    def thumbnail(self, frame: int) -> None:
+        if frame in self.thumbnails and self.thumbnails[frame][0] == frame:
+            return
+        found = self.keeper.thumbnail(frame)
+        if found is not None:
+            stored, data = found
+            path = self.run_dir / THUMBNAIL_DIR / f"frame_{stored:05d}.jpg"
+            path.write_bytes(data)
+            self.thumbnails[frame] = (stored, path)
+
+    def handle(self, events, pipeline=None) -> None:
+        for event in events:
+            if event.kind == "keyframe":
+                self.keyshot(event.frame)
+            elif event.kind == "segment" and event.segment is not None:
+                self.close_segment(event.segment.start, event.segment.end, event.segment.keyshot)
+            elif event.kind == "revisit" and event.loop_closure is not None:
+                self.thumbnail(event.loop_closure.frame)
+                self.thumbnail(event.loop_closure.matched_frame)
+        key_models = getattr(pipeline, "key_model_frames", None)
+        if key_models is not None:
+            for frame in list(key_models)[self._key_models_seen:]:
+                self.thumbnail(int(frame))
+            self._key_models_seen = len(key_models)
+
+
+def run_pass(source, pipeline, run_dir: Path, progress: bool = True, prepare=None
+             ) -> tuple[KeyShotResult, _Collector, float]:
+    """Drive the streaming ``pipeline`` (``process(frame) -> events``, ``flush()``, ``result()``, ``latency``)
+    over ``source`` once, collecting images into ``run_dir``. Returns ``(result, collector, seconds)``.
+
+    The decoding thread also encodes every frame as JPEG (full size and thumbnail) and runs
+    ``prepare(frame) -> frame`` on the pipeline's copy of it (e.g. the conversion to its working size).
+    """
+    keeper = FrameKeeper(int(pipeline.latency) + BUFFER_MARGIN)
+    collector = _Collector(run_dir, keeper)
+    total = len(source) if hasattr(source, "__len__") and len(source) > 0 else None
+    started = time.perf_counter()
+    count = 0
+    decoded = ((encode_frame(frame), frame if prepare is None else prepare(frame)) for frame in source)
+    with tqdm(total=total, desc="keyshot video", unit="frame", disable=not progress) as bar:
+        for encoded, frame in prefetch(decoded):
+            keeper.add(encoded)
+            collector.handle(pipeline.process(frame), pipeline)
+            count += 1
+            bar.update(1)
+    if count == 0:
+        raise InputError(f"{getattr(source, 'path', source)}: the source has no frames")
+    collector.handle(pipeline.flush(), pipeline)
+    result = pipeline.result()
+    return result, collector, time.perf_counter() - started
+
+
+def _finish_images(result: KeyShotResult, collector: _Collector) -> tuple[dict[int, str], dict[int, str],
+                                                                          dict[int, int]]:
+    """Name the key-shot images per segment and gather the loop-closure thumbnails (paths relative)."""
+    run_dir = collector.run_dir
+    for segment in result.segments:  # events missed by the stream (e.g. emitted only by result())
+        collector.keyshot(segment.keyshot)
+    keyshot_images: dict[int, str] = {}
+    for i, segment in enumerate(result.segments):
+        source = collector.keyshot_files.get(segment.keyshot)
+        if source is None:
+            continue
+        name = Path(KEYSHOT_DIR) / f"segment_{i:03d}_frame_{segment.keyshot:05d}.jpg"
+        shutil.copyfile(source, run_dir / name)
+        keyshot_images[i] = name.as_posix()
+    for source in collector.keyshot_files.values():
+        source.unlink()
+    for closure in result.loop_closures:
+        collector.thumbnail(closure.frame)
+        collector.thumbnail(closure.matched_frame)
+    thumbnails = {f: p.relative_to(run_dir).as_posix() for f, (_, p) in collector.thumbnails.items()}
+    stored_as = {f: stored for f, (stored, _) in collector.thumbnails.items() if stored != f}
+    return keyshot_images, thumbnails, stored_as
+
+
+def _prepare_out(out_dir: Path, overwrite: bool) -> None:
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise InputError(f"{out_dir}: exists and is not a folder")
+        if any(out_dir.iterdir()) and not overwrite:
+            raise InputError(f"{out_dir}: folder exists and is not empty (choose another --out or overwrite it)")
+
+
+def _publish(tmp: Path, out_dir: Path) -> None:
+    old = None
+    if out_dir.exists():
+        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+        out_dir.rename(old)
+    tmp.rename(out_dir)
+    if old is not None:
+        shutil.rmtree(old)
+
+
+def keyshot_pipeline_for(source, config=None):
+    """``(pipeline, prepare)``: the streaming key-shot pipeline at the source's frame rate (unless the config
+    fixes one), and the conversion of a frame to the pipeline's working gray image, for :func:`run_pass` to run
+    in the decoding thread."""
+    from ..appearance.keyshot_config import KeyShotConfig
+    from ..appearance.pipeline import KeyShotPipeline, to_working_gray
+
+    config = config or KeyShotConfig()
+    fps = config.fps if config.fps is not None else getattr(source, "fps", None)
+    pipeline = KeyShotPipeline(config, fps if fps and np.isfinite(fps) and fps > 0 else None)
+    size = config.appearance.working_size
+
+    def prepare(frame: Frame) -> Frame:
+        return Frame(frame.index, frame.t_ns, to_working_gray(frame.image, size, frame.index), frame.imu)
+
+    return pipeline, prepare
+
+
+def video_command(input: str | Path, out_dir: str | Path, config_path: str | Path | None = None,
+                  progress: bool = True, overwrite: bool = False) -> dict:
+    """The whole ``keyshot video`` run; returns its one-screen summary (plain values).
+
+    Args:
+        input: a video file, an image folder or a EuRoC folder (its cam0 is used).
+        out_dir: the run folder; it must not exist or be empty, unless ``overwrite`` (then it is replaced).
+        config_path: YAML of :class:`KeyShotConfig` (default: the method's published values).
+    """
+    from ..appearance.keyshot_config import KeyShotConfig
+
+    out_dir = Path(out_dir)
+    _prepare_out(out_dir, overwrite)
+    source = open_sequence(input)
+    config = load_config(KeyShotConfig, config_path)
+    pipeline, prepare = keyshot_pipeline_for(source, config)
+    return write_video_run(source, pipeline, out_dir, input_path=input, config=config, progress=progress,
+                           overwrite=overwrite, prepare=prepare)
+
+
+def write_video_run(source, pipeline, out_dir: str | Path, *, input_path: str | Path, config=None,
+                    progress: bool = True, overwrite: bool = False, prepare=None) -> dict:
+    """Run ``pipeline`` over ``source`` and write the run folder ``out_dir`` (see the module docstring).
+
+    ``config`` (a dataclass) is saved as ``keyshot_config.yaml`` when given; ``prepare`` as for
+    :func:`run_pass`. Returns the summary.
+    """
+    out_dir = Path(out_dir)
+    _prepare_out(out_dir, overwrite)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        result, collector, seconds = run_pass(source, pipeline, tmp, progress, prepare)
+        keyshot_images, thumbnails, stored_as = _finish_images(result, collector)
+        source_summary = source.summary()
+        write_keyshot_run(result, tmp, input_path=input_path, source=source_summary, keyshot_images=keyshot_images)
+        if config is not None:
+            save_config(config, tmp / CONFIG_FILE)
+        summary = {
+            "input": str(input_path),
+            "format": source_summary.get("format", ""),
+            "frames": result.frames,
+            "fps": float(result.fps),
+            "resolution": list(source_summary.get("resolution", [])),
+            "segments": len(result.segments),
+            "keyshots": len(result.keyshots),
+            "keyframes": len(result.keyframes),
+            "loop_closures": len(result.loop_closures),
+            "key_models": len(result.key_model_frames),
+            "latency_frames": int(pipeline.latency),
+            "seconds": seconds,
+            "frames_per_second": result.frames / seconds if seconds > 0 else 0.0,
+        }
+        plots = write_plots(result, tmp)
+        parameters = plain(result.parameters) or (plain(config) if config is not None else {})
+        parameters_text = yaml.safe_dump(parameters, sort_keys=False) if parameters else ""
+        write_report(tmp, result, summary, plots, keyshot_images, thumbnails, stored_as, parameters_text)
+        _publish(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    summary["keyshot_frames"] = ", ".join(map(str, result.keyshots))
+    summary["out"] = str(out_dir)
+    summary["report"] = str(out_dir / REPORT_HTML)
+    return summary

@@ -1,0 +1,198 @@
+"""Scores of a frame selection against labels: boundaries, revisits, key-frames with a frame tolerance.
+
+Choices:
+
+* Matching is one-to-one and optimal (Hungarian, ``scipy.optimize.linear_sum_assignment``): among all
+  pairings of predicted and true frames closer than or exactly ``tolerance`` frames, the one with the most
+  pairs, and among those the least total distance. A greedy nearest-first matching can pair fewer.
+* Empty sets: precision is 1 when nothing is predicted (no false claim), recall is 1 when there is nothing
+  to find; F1 is their harmonic mean (0 when both are 0). So an empty prediction against empty truth
+  scores 1, 1, 1.
+* Boundaries are segment start frames, frame 0 excluded. ``true_boundaries(rule="segments")`` takes every
+  labelled segment start; ``rule="items"`` only those where the item in focus changes (a transit, or any
+  segment without an item, counts as item None): the boundaries an appearance method can see.
+* Revisits: see :func:`revisit_scores`.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Literal, Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ..errors import FormatError, InputError
+
+BOUNDARY_RULES = ("segments", "items")
+
+
+@dataclass(frozen=True)
+class MatchScore:
+    """Precision, recall and F1 of a tolerance matching, with the matched ``(predicted, true)`` pairs."""
+
+    precision: float
+    recall: float
+    f1: float
+    pairs: tuple[tuple[int, int], ...]
+    predicted: int
+    true: int
+
+
+def _frames(values: Iterable[int], name: str) -> np.ndarray:
+    array = np.asarray(sorted(set(int(v) for v in values)), dtype=np.int64)
+    if array.size and array[0] < 0:
+        raise InputError(f"{name}: frame indices must be >= 0, got {int(array[0])}")
+    return array
+
+
+def _precision_recall_f1(matched: int, predicted: int, true: int) -> tuple[float, float, float]:
+    precision = matched / predicted if predicted else 1.0
+    recall = matched / true if true else 1.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    return precision, recall, f1
+
+
+def keyframe_tolerance_match(predicted: Iterable[int], true: Iterable[int], tolerance: int) -> MatchScore:
+    """Optimal one-to-one matching of predicted to true frames within ``tolerance`` frames (inclusive).
+
+    Duplicated frames count once. See the module docstring for the matching rule and empty sets.
+    """
+    if tolerance < 0:
+        raise InputError(f"tolerance: expected a number of frames >= 0, got {tolerance}")
+    pred = _frames(predicted, "predicted")
+    truth = _frames(true, "true")
+    pairs: list[tuple[int, int]] = []
+    if pred.size and truth.size:
+        distance = np.abs(pred[:, None] - truth[None, :]).astype(float)
+        allowed = distance <= tolerance
+        # A forbidden pair costs more than any set of allowed pairs, so the assignment first maximises the
+        # number of allowed pairs and then minimises their total distance.
+        forbidden_cost = (tolerance + 1.0) * (min(pred.size, truth.size) + 1)
+        rows, cols = linear_sum_assignment(np.where(allowed, distance, forbidden_cost))
+        pairs = sorted((int(pred[r]), int(truth[c])) for r, c in zip(rows, cols) if allowed[r, c])
+    precision, recall, f1 = _precision_recall_f1(len(pairs), pred.size, truth.size)
+    return MatchScore(precision, recall, f1, tuple(pairs), int(pred.size), int(truth.size))
+
+
+def boundary_scores(predicted_boundaries: Iterable[int], true_boundaries: Iterable[int],
+                    tolerance: int = 5) -> tuple[float, float, float]:
+    """``(precision, recall, f1)`` of segment boundaries (start frames; frame 0 is ignored on both sides)."""
+    score = keyframe_tolerance_match((b for b in predicted_boundaries if b != 0),
+                                     (b for b in true_boundaries if b != 0), tolerance)
+    return score.precision, score.recall, score.f1
+
+
+# ----------------------------------------------------------------------------------------- labels
+
+def load_labels(path: str | Path) -> dict:
+    """Read a ``labels.json`` (from ``keyshot synth``) and check the keys the scoring uses."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: labels file not found")
+    try:
+        labels = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(path, f"not valid JSON ({exc})", getattr(exc, "lineno", None)) from None
+    check_labels(labels, path)
+    return labels
+
+
+def check_labels(labels: dict, where: str | Path = "labels") -> None:
+    """Raise :class:`FormatError` unless ``labels`` has ``frames`` and ``segments`` covering every frame in
+    order, and well-formed ``revisits``."""
+    if not isinstance(labels, dict):
+        raise FormatError(where, f"expected a JSON object, got {type(labels).__name__}")
+    for key in ("frames", "segments"):
+        if key not in labels:
+            raise FormatError(where, f"missing key '{key}'")
+    frames = labels["frames"]
+    if not isinstance(frames, int) or frames <= 0:
+        raise FormatError(where, f"'frames': expected a positive integer, got {frames!r}")
+    expected_start = 0
+    for i, segment in enumerate(labels["segments"]):
+        if not isinstance(segment, dict) or not {"start", "end"} <= set(segment):
+            raise FormatError(where, f"'segments[{i}]': expected an object with start, end, kind, item")
+        if segment["start"] != expected_start or segment["end"] < segment["start"]:
+            raise FormatError(where, f"'segments[{i}]': expected start {expected_start} and end >= start, got "
+                                     f"start {segment['start']}, end {segment['end']}")
+        expected_start = segment["end"] + 1
+    if expected_start != frames:
+        raise FormatError(where, f"'segments': cover frames 0..{expected_start - 1}, expected 0..{frames - 1}")
+    for i, revisit in enumerate(labels.get("revisits", [])):
+        if not isinstance(revisit, dict) or not {"start", "end", "item"} <= set(revisit):
+            raise FormatError(where, f"'revisits[{i}]': expected an object with start, end, item, first_seen")
+
+
+def _item_in_focus(segment: dict):
+    return None if segment.get("kind") == "transit" else segment.get("item")
+
+
+def true_boundaries(labels: dict, rule: Literal["segments", "items"] = "segments") -> list[int]:
+    """The labelled boundaries (segment start frames except 0) under ``rule`` (see the module docstring)."""
+    if rule not in BOUNDARY_RULES:
+        raise InputError(f"rule: expected one of {', '.join(BOUNDARY_RULES)}, got {rule!r}")
+    segments = labels["segments"]
+    if rule == "segments":
+        return [s["start"] for s in segments[1:]]
+    return [s["start"] for prev, s in zip(segments, segments[1:]) if _item_in_focus(prev) != _item_in_focus(s)]
+
+
+def boundaries_of_segments(starts: Iterable[int]) -> list[int]:
+    """Segment start frames without frame 0."""
+    return sorted(int(s) for s in starts if int(s) != 0)
+
+
+def uniform_boundaries(frames: int, segments: int) -> list[int]:
+    """Boundaries of ``segments`` equal segments of ``frames`` frames: ``round(i * frames / segments)``."""
+    if segments <= 1 or frames <= 1:
+        return []
+    return sorted(set(int(round(i * frames / segments)) for i in range(1, segments)))
+
+
+# ----------------------------------------------------------------------------------------- revisits
+
+def _item_at(labels: dict) -> np.ndarray:
+    items = np.full(labels["frames"], None, dtype=object)
+    for s in labels["segments"]:
+        items[s["start"]:s["end"] + 1] = _item_in_focus(s)
+    return items
+
+
+def revisit_scores(loop_closures: Sequence, labels: dict, merge_gap: int = 10) -> tuple[float, float]:
+    """``(precision, recall)`` of loop closures (objects with ``frame`` and ``matched_frame``).
+
+    A closure is correct when its ``frame`` lies inside a labelled revisit ``[start, end]`` and its
+    ``matched_frame`` lies, before that revisit's start, in a segment of the same item. Recall: the share of
+    labelled revisits with at least one correct closure. Precision, after de-duplication: all correct
+    closures of one revisit count as one; the wrong closures are grouped into runs (sorted by frame, a new
+    run where the gap to the previous wrong closure exceeds ``merge_gap`` frames), one false detection per
+    run. Precision is 1 without closures, recall is 1 without labelled revisits.
+    """
+    revisits = labels.get("revisits", [])
+    items = _item_at(labels)
+    found: set[int] = set()
+    wrong_frames: list[int] = []
+    for closure in loop_closures:
+        frame, matched = int(closure.frame), int(closure.matched_frame)
+        hit = None
+        for r, revisit in enumerate(revisits):
+            if (revisit["start"] <= frame <= revisit["end"] and 0 <= matched < revisit["start"]
+                    and items[matched] is not None and items[matched] == revisit["item"]):
+                hit = r
+                break
+        if hit is None:
+            wrong_frames.append(frame)
+        else:
+            found.add(hit)
+    false_runs = 0
+    previous = None
+    for frame in sorted(wrong_frames):
+        if previous is None or frame - previous > merge_gap:
+            false_runs += 1
+        previous = frame
+    detections = len(found) + false_runs
+    precision = len(found) / detections if detections else 1.0
+    recall = len(found) / len(revisits) if revisits else 1.0
+    return precision, recall

@@ -123,3 +123,28 @@ def test_stereo_imu_and_groundtruth_written(stereo):
     assert e.groundtruth is not None and e.groundtruth.t_ns[0] == e.cam0_t_ns[0]
     summary = json.loads((stereo / "summary.json").read_text())
     assert summary["stereo"] is True and summary["resolution"] == [752, 480]
+
+
+def test_written_world_reads_back_as_generated(handheld):
+    """Ground truth and IMU read back from the EuRoC folder equal the generator's own world."""
+    from keyshot_torch.synth.config import ImuConfig
+    from keyshot_torch.synth.generate import build_world
+    from keyshot_torch.synth.imu import synthesize_imu
+
+    out, _ = handheld
+    seq = SyntheticSequence(out)
+    config = load_config(SynthConfig, out / "synth_config.yaml")
+    world = build_world(config)
+    gt = seq.euroc.groundtruth
+    assert np.array_equal(seq.euroc.cam0_t_ns, world.frame_t_ns)
+    assert np.allclose(gt.poses, world.trajectory.pose(gt.t_ns), atol=1e-12)
+    assert np.allclose(seq.euroc.groundtruth_velocities, world.trajectory.velocity(gt.t_ns), atol=1e-12)
+    noise_free, _ = synthesize_imu(world.trajectory, np.eye(4), 200.0, None, None,
+                                   start_ns=int(world.frame_t_ns[0]), end_ns=int(world.frame_t_ns[-1]))
+    imu = seq.euroc.imu
+    assert np.array_equal(imu.t_ns, noise_free.t_ns)
+    # the written IMU is the noise-free signal plus noise of EuRoC's density (discrete std = density * sqrt(rate))
+    expected_std = ImuConfig().accelerometer_noise_density * np.sqrt(200.0)
+    residual = imu.accel_m_s2 - noise_free.accel_m_s2
+    assert 0.5 * expected_std < residual.std() < 3 * expected_std
+    assert seq.euroc.imu_noise["accelerometer_noise_density"] == ImuConfig().accelerometer_noise_density

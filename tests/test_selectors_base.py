@@ -105,7 +105,11 @@ def test_any_of_rejects_duplicate_child_names():
         AnyOf([IntervalSelector(), IntervalSelector()])
 
 
-@pytest.mark.parametrize("name", sorted(SELECTORS))
+# Selectors whose input this geometry-only world lacks keep the same contract in their own tests.
+NEEDS_MORE = {"keyshot": "images (tests/test_keyshot_pipeline.py)", "learned": "a trained policy (tests/test_policy.py)"}
+
+
+@pytest.mark.parametrize("name", sorted(set(SELECTORS) - set(NEEDS_MORE)))
 def test_every_registered_selector_keeps_the_contract(name, orbit_with_imu):
     sel = make_selector(name)
     decisions, stats = run_selector(sel, orbit_with_imu)

@@ -1,0 +1,152 @@
+"""Configuration of the key-shot method's stack, segments, scene models and pipeline (DESIGN §5, steps 3-5).
+
+Durations are given in seconds and turned into frames at the sequence's rate by :meth:`KeyShotConfig.frames`
+(``round(seconds * fps)``), so the method behaves the same at any frame rate. The published values are at
+10 fps: the stack window δ = 32 frames (3.2 s), a 6 x 6 scene grid of 16-bin histograms, the EMA factor
+α = 0.95 per frame (a time constant of 2 s, kept at other rates by ``α_fps = α ** (alpha_fps / fps)``) and a
+first key model after about 1 s. The other defaults are ours, chosen on synthetic hand-held investigations
+(tests/test_keyshot_pipeline.py) and documented next to each field. Defaults live here and nowhere else.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ..errors import InputError
+from .config import AppearanceConfig
+
+DEFAULT_FPS = 10.0
+"""Frame rate assumed when neither the config nor the source gives one."""
+
+
+@dataclass(frozen=True)
+class KeyShotConfig:
+    """Steps 3-5 of the key-shot method and the streaming pipeline around them.
+
+    Attributes:
+        appearance: steps 1-2 (working size, 32 x 24 grid, 16 bins, motion model).
+        fps: the frame rate used to turn seconds into frames; None takes the source's rate
+            (:func:`~keyshot_torch.appearance.pipeline.run_keyshot`) or 10 fps.
+        delta_s: half-width δ of the space-time stack's window ``{t-δ..t+δ}`` (3.2 s = 32 frames at 10 fps);
+            also the stack's look-ahead.
+        sigma_fraction: the Gaussian weight's standard deviation as a fraction of δ. A quarter of δ (8 frames
+            at 10 fps) keeps two view changes 2.5 s apart (the two turns of a short walk) as two minima; δ/2
+            merges them. The window still reaches 4 σ, where the weight is below 0.04 %.
+        mask_threshold: a warped-previous pixel counts in the cell histograms when its valid-mask value (the
+            share of it that came from inside the previous frame) exceeds this.
+        track_break: a track of the stack is lost (counts 0 from there on) at a frame whose motion could not be
+            measured where its cell is less similar than this; a track is always lost when it leaves the view.
+        boundary_smoothing_s: extra Gaussian smoothing (σ, seconds) of the consistency before looking for
+            boundaries; 0 uses the stack's output as it is (it is already a Gaussian integral).
+        boundary_window_s: a boundary is the lowest consistency within ± this; so boundaries (and segments)
+            are at least this far apart. It is also the boundary decision's look-ahead.
+        boundary_depth: a boundary's minimum must lie at least this far below the highest consistency of the
+            segment it closes and below the highest consistency within ``boundary_window_s`` after it. In
+            synthetic investigations the turns of a walk dip 0.4-0.7 deep, orbiting an item 0.15-0.3.
+        peak_smoothing_s: Gaussian σ (seconds) of the smoothed consistency whose peaks are key-frames; 0 takes
+            the consistency itself (already a Gaussian integral over the stack), which makes every key-shot
+            the exact consistency maximum of its segment.
+        peak_window_s: a key-frame peak is the highest smoothed consistency of its segment within ± this.
+        max_gap_s: within a segment, a key-frame is drawn at random (seeded) between 0.5 and 1 times this after
+            the previous key-frame (or the segment start) when no peak came first; None draws none.
+        seed: seed of those draws.
+        scene_grid: ``(columns, rows)`` of the scene model's histogram grid (6 x 6).
+        scene_bins: gray-value bins of the scene model's histograms (16).
+        alpha: EMA factor of the scene model per frame at ``alpha_fps``: ``H_t = (1 - α) D_t + α H_{t-1}``.
+        alpha_fps: the frame rate ``alpha`` is given at (10 fps).
+        key_model_after_s: the scene model becomes the first key model this long after the first frame.
+        key_model_threshold: a later model is stored as a key model when its similarity (mean cell histogram
+            intersection) to the last key model drops below this.
+        key_model_stability: a model is stored as a key model only when it has settled on the current view:
+            its similarity to the frame's own histograms ``D_t`` is at least this (0 disables the rule). While
+            the view changes fast the EMA is a blend of the old and new views, a poor key model whose frame
+            says little about what it shows (median 0.65-0.7 in synthetic walks, 0.8 in orbits).
+        revisit_threshold: a revisit is a similarity of the current model to an eligible key model at or above
+            this (synthetic investigations: 0.90-0.96 at true revisits, at most 0.80 elsewhere).
+        revisit_exclude_s: key models younger than this are never matched (they belong to the current run).
+        revisit_leave_threshold: a key model is matched only after the scene model has been less similar
+            than this to it at least once since it was stored (the camera left that scene).
+        revisit_release: a revisit ends when the best eligible similarity drops ``revisit_release`` below
+            ``revisit_threshold``; the next revisit can only be reported after that (one event per stretch).
+    """
+
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    fps: float | None = None
+    delta_s: float = 3.2
+    sigma_fraction: float = 0.25
+    mask_threshold: float = 0.5
+    track_break: float = 0.5
+    boundary_smoothing_s: float = 0.0
+    boundary_window_s: float = 1.5
+    boundary_depth: float = 0.25
+    peak_smoothing_s: float = 0.0
+    peak_window_s: float = 1.5
+    max_gap_s: float | None = 5.0
+    seed: int = 0
+    scene_grid: tuple[int, int] = (6, 6)
+    scene_bins: int = 16
+    alpha: float = 0.95
+    alpha_fps: float = 10.0
+    key_model_after_s: float = 1.0
+    key_model_threshold: float = 0.85
+    key_model_stability: float = 0.75
+    revisit_threshold: float = 0.85
+    revisit_exclude_s: float = 15.0
+    revisit_leave_threshold: float = 0.6
+    revisit_release: float = 0.1
+
+    def __post_init__(self):
+        def need(ok: bool, name: str, expected: str) -> None:
+            if not ok:
+                raise InputError(f"KeyShotConfig.{name}: expected {expected}, got {getattr(self, name)!r}")
+
+        need(isinstance(self.appearance, AppearanceConfig), "appearance", "an AppearanceConfig")
+        need(self.fps is None or (math.isfinite(self.fps) and self.fps > 0), "fps", "None or a rate > 0")
+        need(self.delta_s > 0, "delta_s", "a duration > 0")
+        need(0 < self.sigma_fraction <= 1, "sigma_fraction", "a value in (0, 1]")
+        need(0 <= self.mask_threshold < 1, "mask_threshold", "a value in [0, 1)")
+        need(0 <= self.track_break <= 1, "track_break", "a value in [0, 1]")
+        need(self.boundary_smoothing_s >= 0, "boundary_smoothing_s", "a duration >= 0")
+        need(self.boundary_window_s > 0, "boundary_window_s", "a duration > 0")
+        need(0 < self.boundary_depth <= 1, "boundary_depth", "a value in (0, 1]")
+        need(self.peak_smoothing_s >= 0, "peak_smoothing_s", "a duration >= 0")
+        need(self.peak_window_s > 0, "peak_window_s", "a duration > 0")
+        need(self.max_gap_s is None or self.max_gap_s > 0, "max_gap_s", "None or a duration > 0")
+        need(len(self.scene_grid) == 2 and min(self.scene_grid) > 0, "scene_grid", "(columns, rows) > 0")
+        need(self.scene_grid[0] <= self.appearance.working_size[0]
+             and self.scene_grid[1] <= self.appearance.working_size[1], "scene_grid",
+             f"at most one cell per pixel of working_size {self.appearance.working_size}")
+        need(self.scene_bins >= 2, "scene_bins", "an integer >= 2")
+        need(0 <= self.alpha < 1, "alpha", "a value in [0, 1)")
+        need(self.alpha_fps > 0, "alpha_fps", "a rate > 0")
+        need(self.key_model_after_s >= 0, "key_model_after_s", "a duration >= 0")
+        need(0 <= self.key_model_stability <= 1, "key_model_stability", "a value in [0, 1]")
+        for name in ("key_model_threshold", "revisit_threshold", "revisit_leave_threshold"):
+            need(0 < getattr(self, name) <= 1, name, "a value in (0, 1]")
+        need(self.revisit_exclude_s >= 0, "revisit_exclude_s", "a duration >= 0")
+        need(0 <= self.revisit_release < self.revisit_threshold, "revisit_release",
+             "a value in [0, revisit_threshold)")
+
+    def rate(self, fps: float | None = None) -> float:
+        """The frame rate in use: ``fps`` if given, else ``self.fps``, else :data:`DEFAULT_FPS`."""
+        rate = fps if fps is not None else self.fps if self.fps is not None else DEFAULT_FPS
+        if not (math.isfinite(rate) and rate > 0):
+            raise InputError(f"frame rate: expected a rate > 0 frames per second, got {rate!r}")
+        return float(rate)
+
+    @staticmethod
+    def frames(seconds: float, fps: float) -> int:
+        """``round(seconds * fps)`` frames."""
+        return int(round(seconds * fps))
+
+    def delta_frames(self, fps: float) -> int:
+        """δ in frames (at least 1)."""
+        return max(1, self.frames(self.delta_s, fps))
+
+    def sigma_frames(self, fps: float) -> float:
+        """The stack's Gaussian σ in frames."""
+        return self.sigma_fraction * self.delta_frames(fps)
+
+    def alpha_at(self, fps: float) -> float:
+        """The EMA factor per frame at ``fps`` with the time constant of ``alpha`` at ``alpha_fps``."""
+        return self.alpha ** (self.alpha_fps / fps)

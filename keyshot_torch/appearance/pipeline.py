@@ -1,0 +1,293 @@
+"""The key-shot method as one streaming pipeline (DESIGN §5): frames in, events out, a result at the end.
+
+Per frame: convert to gray and resize to the working size; estimate the motion from the previous frame
+(:class:`~keyshot_torch.appearance.motion.MotionEstimator`); warp the previous frame onto the current one and
+take the per-cell histogram intersection over the pixels that came from inside the previous frame (the
+fast hard-binning path of :func:`~keyshot_torch.appearance.histogram.grid_similarity`); push that map into
+the space-time stack (:class:`~keyshot_torch.appearance.stack.SpaceTimeStack`), whose consistency feeds the
+segmenter (:class:`~keyshot_torch.appearance.segment.StreamingSegmenter`); and update the scene models
+(:class:`~keyshot_torch.appearance.scene_model.SceneModels`) with the frame's 6 x 6 histograms.
+
+Choices:
+
+* The streaming path warps with OpenCV's ``warpAffine`` (bilinear, border replicated, pixel centres at
+  integers, and the valid mask as the bilinear warp of an all-ones image with zero padding): the numbers of
+  :func:`~keyshot_torch.appearance.warp.warp_previous` (kornia) to interpolation rounding, about ten times
+  faster on a CPU. The kornia layers stay the differentiable path for training. Torch runs without grad and
+  single-threaded inside :meth:`KeyShotPipeline.process` (the caller's thread setting is restored).
+* The first frame has no previous one: its similarity map is all ones ("nothing changed") and its motion is
+  the identity flagged ``"first"``. Frames without a measurable motion (blank, blurred, textureless) get the
+  identity flagged by the estimator and never raise; a blank wall compares as identical histograms (a
+  consistent segment), while a cut to or from it (an unmeasured motion into dissimilar cells) ends the
+  stack's tracks (:func:`~keyshot_torch.appearance.stack.accumulate`).
+* Frame numbers in events and in the result are positions in the processed stream (0..N-1).
+* Memory is bounded by the stack's ring buffer of ``2δ + 1`` similarity maps and motions; what grows with
+  the length of the video is the result itself: O(N) per-frame scalars, the key models and their per-frame
+  similarities (``scene_similarity``, ``(N, M)``), and, for the ``(K, N)`` similarity matrix, each frame's
+  6 x 6 x 16 scene histogram as float16 (1.1 kB a frame, 41 MB an hour at 10 fps).
+
+Latency: an event about frame t is emitted while frame ``t + latency`` is processed at the latest, with
+``latency = δ + segmenter latency`` (revisits are reported at once).
+"""
+from __future__ import annotations
+
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterable
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..config import to_dict
+from ..errors import InputError, ShapeError
+from ..types import Frame
+from .histogram import grid_hard_histogram, grid_similarity
+from .keyshot_config import KeyShotConfig
+from .motion import MotionEstimator
+from .result import KeyShotEvent, KeyShotResult
+from .scene_model import SceneModels
+from .segment import SegmentParams, StreamingSegmenter, appearance_similarity_matrix
+from .stack import SpaceTimeStack
+
+
+@contextmanager
+def _torch_single_thread():
+    """Run torch single-threaded for the block, then restore the caller's setting.
+
+    The per-frame tensors are small: intra-op threads only add synchronisation (on a loaded 2-core machine a
+    32 x 24 grid histogram took 50 ms with two threads against 3 ms with one).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.no_grad():
+            yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def segment_params(config: KeyShotConfig, fps: float) -> SegmentParams:
+    """The segmenter's settings in frames at ``fps``."""
+    frames = KeyShotConfig.frames
+    return SegmentParams(
+        boundary_window=max(1, frames(config.boundary_window_s, fps)),
+        boundary_depth=config.boundary_depth,
+        boundary_sigma=config.boundary_smoothing_s * fps,
+        peak_window=max(1, frames(config.peak_window_s, fps)),
+        peak_sigma=config.peak_smoothing_s * fps,
+        max_gap=None if config.max_gap_s is None else max(1, frames(config.max_gap_s, fps)),
+        seed=config.seed)
+
+
+def to_working_gray(image: np.ndarray, size: tuple[int, int], index: int = 0) -> np.ndarray:
+    """A frame's image as gray uint8 at the working size ``(width, height)``.
+
+    Shape: image ``(H, W)`` gray or ``(H, W, 3)`` RGB uint8 -> ``(height, width)`` uint8.
+    """
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or not (
+            image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)) or min(image.shape[:2]) == 0:
+        raise ShapeError(f"frame {index}: expected a uint8 (H, W) gray or (H, W, 3) RGB image, got "
+                         f"{getattr(image, 'dtype', type(image).__name__)} {getattr(image, 'shape', '')}")
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+    width, height = size
+    if gray.shape != (height, width):
+        shrink = gray.shape[0] > height or gray.shape[1] > width
+        gray = cv2.resize(gray, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    return np.ascontiguousarray(gray)
+
+
+def warped_cell_similarity(previous: np.ndarray, current: torch.Tensor, matrix: np.ndarray,
+                           grid: tuple[int, int], bins: int, mask_threshold: float = 0.5) -> np.ndarray:
+    """Per-cell similarity of the current frame and the previous frame warped onto it (OpenCV warp).
+
+    The previous frame is warped by ``matrix`` (previous -> current pixels, bilinear, border replicated); only
+    pixels whose valid-mask value (the bilinear warp of an all-ones image with zero padding) exceeds
+    ``mask_threshold`` count, in both histograms.
+
+    Shape:
+        previous: ``(H, W)`` float32 in [0, 1]; current: ``(1, 1, H, W)``; matrix ``(2, 3)``;
+        output ``(rows, columns)`` float64.
+    """
+    height, width = previous.shape
+    warped = cv2.warpAffine(previous, matrix, (width, height), flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+    ones = np.ones_like(previous)
+    valid = cv2.warpAffine(ones, matrix, (width, height), flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0) > mask_threshold
+    similarity = grid_similarity(current, torch.from_numpy(warped)[None, None], torch.from_numpy(valid)[None, None],
+                                 grid, bins, soft=False)
+    return similarity[0].double().numpy()
+
+
+class KeyShotPipeline:
+    """Streaming key-shot method: :meth:`process` each frame, :meth:`flush` at the end, then :meth:`result`.
+
+    Args:
+        config: the method's settings (defaults: the published values).
+        fps: the frame rate that turns the config's seconds into frames; None takes ``config.fps`` or 10.
+
+    Attributes:
+        latency: frames after which every event about a frame has been emitted.
+        fps: the rate in use.
+    """
+
+    def __init__(self, config: KeyShotConfig | None = None, fps: float | None = None):
+        self.config = config or KeyShotConfig()
+        self.fps = self.config.rate(fps)
+        appearance = self.config.appearance
+        self._size = appearance.working_size
+        self._delta = self.config.delta_frames(self.fps)
+        self._sigma = self.config.sigma_frames(self.fps)
+        self._motion = MotionEstimator(appearance)
+        self._stack = SpaceTimeStack(appearance.grid, appearance.working_size, self._delta, self._sigma,
+                                     self.config.track_break)
+        self._segmenter = StreamingSegmenter(segment_params(self.config, self.fps))
+        frames = KeyShotConfig.frames
+        self._scene = SceneModels(
+            alpha=self.config.alpha_at(self.fps),
+            key_after=frames(self.config.key_model_after_s, self.fps),
+            key_threshold=self.config.key_model_threshold,
+            revisit_threshold=self.config.revisit_threshold,
+            exclude_recent=frames(self.config.revisit_exclude_s, self.fps),
+            leave_threshold=self.config.revisit_leave_threshold,
+            release=self.config.revisit_release,
+            stability=self.config.key_model_stability)
+        self.latency = self._stack.latency + self._segmenter.latency
+        self._previous: np.ndarray | None = None
+        self._t_ns: list[int] = []
+        self._motion_params: list[tuple[float, float, float, float]] = []
+        self._confidence: list[float] = []
+        self._flags: list[str | None] = []
+        self._mean_similarity: list[float] = []
+        self._scene_histograms: list[np.ndarray] = []
+        self._flushed = False
+
+    @property
+    def frames(self) -> int:
+        """Frames processed so far."""
+        return len(self._t_ns)
+
+    @property
+    def decided(self) -> int:
+        """Frames ``0..decided-1`` have final key-frame decisions (and closed segments up to there)."""
+        return self._segmenter.decided
+
+    @property
+    def last_frame_stats(self) -> dict:
+        """The latest frame's ``mean_similarity``, ``motion_confidence``, ``motion_flag`` and the number of
+        ``key_models`` so far (empty before the first frame)."""
+        if not self._t_ns:
+            return {}
+        return {"mean_similarity": self._mean_similarity[-1], "motion_confidence": self._confidence[-1],
+                "motion_flag": self._flags[-1], "key_models": len(self._scene.key_model_frames)}
+
+    def process(self, frame: Frame) -> list[KeyShotEvent]:
+        """Take the next frame; return the events that became final, ordered by frame."""
+        if self._flushed:
+            raise InputError("KeyShotPipeline.process: the pipeline was flushed; create a new one")
+        index = self.frames
+        if self._t_ns and int(frame.t_ns) <= self._t_ns[-1]:
+            raise InputError(f"frame {frame.index}: t_ns {int(frame.t_ns)} does not increase "
+                             f"(the previous frame is at {self._t_ns[-1]})")
+        gray = to_working_gray(frame.image, self._size, frame.index)
+        motion = self._motion.update(gray)
+        current = gray.astype(np.float32) * np.float32(1.0 / 255.0)
+        with _torch_single_thread():
+            current_t = torch.from_numpy(current)[None, None]
+            similarity = self._similarity(current_t, motion.matrix)
+            scene = grid_hard_histogram(current_t, self.config.scene_grid, self.config.scene_bins)[0].numpy()
+        self._previous = current
+        self._t_ns.append(int(frame.t_ns))
+        m = motion.matrix
+        self._motion_params.append((0.5 * (m[0, 0] + m[1, 1]), 0.5 * (m[1, 0] - m[0, 1]), m[0, 2], m[1, 2]))
+        self._confidence.append(motion.confidence)
+        self._flags.append(motion.flag)
+        self._mean_similarity.append(float(similarity.mean()))
+        self._scene_histograms.append(scene.astype(np.float16))
+
+        events = []
+        for _, accumulated in self._stack.push(similarity, motion.matrix, motion.ok):
+            events += self._segmenter.push(float(accumulated.mean()))
+        closure = self._scene.update(index, scene)
+        if closure is not None:
+            events.append(KeyShotEvent("revisit", index, loop_closure=closure))
+        return sorted(events, key=lambda e: e.frame)
+
+    def _similarity(self, current: torch.Tensor, matrix: np.ndarray) -> np.ndarray:
+        if self._previous is None:
+            columns, rows = self.config.appearance.grid
+            return np.ones((rows, columns))
+        appearance = self.config.appearance
+        return warped_cell_similarity(self._previous, current, matrix, appearance.grid, appearance.bins,
+                                      self.config.mask_threshold)
+
+    def flush(self) -> list[KeyShotEvent]:
+        """Decide everything still held back (end of the sequence); later calls return nothing."""
+        if self._flushed:
+            return []
+        self._flushed = True
+        events = []
+        for _, accumulated in self._stack.flush():
+            events += self._segmenter.push(float(accumulated.mean()))
+        events += self._segmenter.flush()
+        return sorted(events, key=lambda e: e.frame)
+
+    def result(self) -> KeyShotResult:
+        """The whole sequence's result (flushes first if needed)."""
+        self.flush()
+        segmenter, scene = self._segmenter, self._scene
+        n = self.frames
+        keyframes = tuple(segmenter.keyframes)
+        histograms = np.stack(self._scene_histograms) if n else np.zeros((0,) + self._scene_shape(), np.float16)
+        matrix = appearance_similarity_matrix(histograms[list(keyframes)], histograms)
+        return KeyShotResult(
+            fps=self.fps,
+            t_ns=np.asarray(self._t_ns, dtype=np.int64),
+            motion=np.asarray(self._motion_params, dtype=np.float64).reshape(n, 4),
+            motion_confidence=np.asarray(self._confidence, dtype=np.float64),
+            motion_flags=tuple(self._flags),
+            mean_similarity=np.asarray(self._mean_similarity, dtype=np.float64),
+            consistency=np.asarray(segmenter.consistency, dtype=np.float64),
+            segments=tuple(segmenter.segments),
+            keyframes=keyframes,
+            loop_closures=tuple(scene.loop_closures),
+            similarity_matrix=matrix,
+            scene_similarity=scene.scene_similarity(),
+            key_model_frames=np.asarray(scene.key_model_frames, dtype=np.int64),
+            parameters=self.parameters())
+
+    def _scene_shape(self) -> tuple[int, int, int]:
+        columns, rows = self.config.scene_grid
+        return rows, columns, self.config.scene_bins
+
+    def parameters(self) -> dict:
+        """The config and the values derived from it at this frame rate."""
+        params = segment_params(self.config, self.fps)
+        return {"config": to_dict(self.config), "fps": self.fps, "delta_frames": self._delta,
+                "sigma_frames": self._sigma, "latency_frames": self.latency,
+                "alpha_per_frame": self.config.alpha_at(self.fps),
+                "segment": {k: getattr(params, k) for k in params.__dataclass_fields__}}
+
+
+def run_keyshot(source: Iterable[Frame] | str | Path, config: KeyShotConfig | None = None,
+                progress: bool = True) -> KeyShotResult:
+    """Run the key-shot method over a whole source (a path is opened with ``open_sequence``).
+
+    The frame rate is ``config.fps`` when set, else the source's ``fps`` when it has a positive one, else 10.
+    """
+    if isinstance(source, (str, Path)):
+        from ..sources.open import open_sequence
+
+        source = open_sequence(source)
+    config = config or KeyShotConfig()
+    fps = config.fps
+    if fps is None:
+        source_fps = getattr(source, "fps", None)
+        fps = float(source_fps) if source_fps and np.isfinite(source_fps) and source_fps > 0 else None
+    pipeline = KeyShotPipeline(config, fps)
+    total = len(source) if hasattr(source, "__len__") else None
+    for frame in tqdm(source, total=total, desc="key-shots", unit="frame", disable=not progress):
+        pipeline.process(frame)
+    return pipeline.result()

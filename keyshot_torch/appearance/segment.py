@@ -1,0 +1,274 @@
+"""Consistency -> segments, key-shots and key-frames; the key-frame x frame similarity matrix (DESIGN §5, step 4).
+
+The input is the per-frame consistency ``c`` (the mean accumulated similarity of the space-time stack), one
+value at a time. Everything is decided with a bounded look-ahead, in frame order:
+
+* **Boundaries.** ``y`` is ``c`` smoothed by a Gaussian of σ ``boundary_sigma`` (0: ``y = c``). Frame m starts
+  a new segment when ``y[m]`` is the lowest value within ``± boundary_window`` (strictly lower than the
+  frames before it, so the first of equal values wins), lies at least ``boundary_depth`` below both the
+  highest ``y`` of the segment it closes and the highest ``y`` in the ``boundary_window`` frames after it,
+  and both segments it separates are longer than ``boundary_window``. So boundaries are local minima with a
+  two-sided depth (prominence) and segments are at least ``boundary_window + 1`` frames long.
+* **Key-frames.** ``z`` is ``c`` smoothed by a Gaussian of σ ``peak_sigma``. Frame d is a key-frame (a peak)
+  when ``z[d]`` is the highest within ``± peak_window`` *inside its own segment* (strictly higher than the
+  frames before it). The segment's highest ``z`` is therefore always a peak: every segment has a key-frame.
+  Within a segment, if no peak came ``g`` frames after the previous key-frame (or the segment start), frame
+  ``previous + g`` becomes an intermediate key-frame, ``g`` drawn uniformly from
+  ``[ceil(max_gap / 2), max_gap]`` by a seeded generator (one draw per gap, in frame order); while ``z``
+  still rises within ``peak_window`` frames ahead (a peak is coming) the intermediate key-frame waits.
+* **Key-shots.** A segment's key-shot is its key-frame of highest consistency ``c`` (the first on ties),
+  fixed when the segment closes. With ``peak_sigma = 0`` (``z = c``) that is the segment's consistency
+  maximum; with smoothing it can sit a frame or two from it.
+
+Smoothing uses a truncated (±3σ) Gaussian renormalised at the ends of the sequence. A frame's key-frame
+decision needs ``z`` up to ``peak_window`` frames ahead and the boundaries up to there, so the latency from
+a consistency value to the last decision it affects is ``peak_window + max(r_z, boundary_window + r_y)``
+with ``r`` the smoothing radii (:attr:`StreamingSegmenter.latency`). The segmenter keeps the consistency and
+its two smoothed copies as O(N) scalars; nothing per cell.
+
+The similarity matrix (:func:`appearance_similarity_matrix`) compares key-frames with every frame by the
+mean, over the cells of a grid, of the histogram intersection of their (unwarped) grid histograms.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError, ShapeError
+from .result import KeyShotEvent, Segment
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """The segmenter's settings, in frames (see the module docstring); the pipeline derives them from a
+    :class:`~keyshot_torch.appearance.keyshot_config.KeyShotConfig` at the sequence's frame rate."""
+
+    boundary_window: int
+    boundary_depth: float
+    boundary_sigma: float
+    peak_window: int
+    peak_sigma: float
+    max_gap: int | None
+    seed: int
+
+    def __post_init__(self):
+        if self.boundary_window < 1 or self.peak_window < 1:
+            raise InputError(f"SegmentParams: boundary_window and peak_window must be >= 1 frame, got "
+                             f"{self.boundary_window} and {self.peak_window}")
+        if not 0 < self.boundary_depth <= 1:
+            raise InputError(f"SegmentParams.boundary_depth: expected a value in (0, 1], got {self.boundary_depth}")
+        if self.boundary_sigma < 0 or self.peak_sigma < 0:
+            raise InputError("SegmentParams: smoothing sigmas must be >= 0")
+        if self.max_gap is not None and self.max_gap < 1:
+            raise InputError(f"SegmentParams.max_gap: expected None or >= 1 frame, got {self.max_gap}")
+
+
+def _radius(sigma: float) -> int:
+    return int(math.ceil(3.0 * sigma)) if sigma > 0 else 0
+
+
+def _kernel(sigma: float) -> np.ndarray:
+    radius = _radius(sigma)
+    if radius == 0:
+        return np.ones(1)
+    tau = np.arange(-radius, radius + 1, dtype=np.float64)
+    return np.exp(-0.5 * (tau / sigma) ** 2)
+
+
+def smooth(curve: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing truncated at ±3σ and renormalised at the ends (σ = 0 returns a copy).
+
+    Shape: ``(N,)`` -> ``(N,)``.
+    """
+    curve = np.asarray(curve, dtype=np.float64)
+    kernel = _kernel(sigma)
+    if len(kernel) == 1:
+        return curve.copy()
+    weights = np.convolve(np.ones_like(curve), kernel, mode="same")
+    return np.convolve(curve, kernel, mode="same") / weights
+
+
+class _Smoother:
+    """Streaming :func:`smooth`: values in, smoothed values out once their right half-window exists."""
+
+    def __init__(self, sigma: float, source: list[float]):
+        self.kernel = _kernel(sigma)
+        self.radius = _radius(sigma)
+        self.source = source
+        self.out: list[float] = []
+
+    def advance(self, finished: bool) -> None:
+        n = len(self.source)
+        while len(self.out) < n and (finished or len(self.out) + self.radius < n):
+            t = len(self.out)
+            lo, hi = max(0, t - self.radius), min(n, t + self.radius + 1)
+            weights = self.kernel[lo - t + self.radius:hi - t + self.radius]
+            self.out.append(float(np.dot(weights, self.source[lo:hi]) / weights.sum()))
+
+
+class StreamingSegmenter:
+    """Segments, key-frames and key-shots of a consistency curve, decided as it streams in.
+
+    :meth:`push` takes the next frame's consistency and returns the events that became final: one
+    ``"keyframe"`` event per key-frame (``frame`` = the key-frame) and one ``"segment"`` event per closed
+    segment (``frame`` = its last frame), in frame order, each at most :attr:`latency` values after its frame.
+    :meth:`flush` decides the rest at the end of the sequence.
+
+    Attributes:
+        latency: look-ahead in frames (see the module docstring).
+        consistency: every value pushed; keyframes, segments, boundaries: what was decided so far.
+    """
+
+    def __init__(self, params: SegmentParams):
+        self.params = params
+        self.latency = params.peak_window + max(_radius(params.peak_sigma),
+                                                params.boundary_window + _radius(params.boundary_sigma))
+        self.consistency: list[float] = []
+        self._y = _Smoother(params.boundary_sigma, self.consistency)
+        self._z = _Smoother(params.peak_sigma, self.consistency)
+        self._rng = np.random.default_rng(params.seed)
+        self._finished = False
+        self.boundaries: list[int] = [0]  # segment starts
+        self.keyframes: list[int] = []
+        self.segments: list[Segment] = []
+        # boundary decisions
+        self._next_m = 1
+        self._segment_max = -math.inf
+        # key-frame decisions
+        self._next_d = 0
+        self._segment_index = 0  # index in self.boundaries of the segment being decided
+        self._segment_keyframes: list[int] = []
+        self._due: int | None = None
+
+    @property
+    def decided(self) -> int:
+        """Frames ``0..decided-1`` have their final key-frame decision."""
+        return self._next_d
+
+    def push(self, value: float) -> list[KeyShotEvent]:
+        if self._finished:
+            raise InputError("StreamingSegmenter.push: the segmenter was flushed; create a new one")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ShapeError(f"StreamingSegmenter.push: consistency of frame {len(self.consistency)} is {value}")
+        self.consistency.append(value)
+        return self._advance()
+
+    def flush(self) -> list[KeyShotEvent]:
+        if self._finished:
+            return []
+        self._finished = True
+        return self._advance()
+
+    # ------------------------------------------------------------------------------------------------------
+    def _advance(self) -> list[KeyShotEvent]:
+        self._y.advance(self._finished)
+        self._z.advance(self._finished)
+        self._decide_boundaries()
+        events: list[KeyShotEvent] = []
+        while self._keyframe_decidable(self._next_d):
+            events += self._decide_keyframe(self._next_d)
+            self._next_d += 1
+        return events
+
+    def _decide_boundaries(self) -> None:
+        y = self._y.out
+        window, depth = self.params.boundary_window, self.params.boundary_depth
+        while self._next_m + window < len(y):
+            m = self._next_m
+            self._segment_max = max(self._segment_max, y[m - 1])  # over the segment's frames before m
+            before = y[max(0, m - window):m]
+            after = y[m + 1:m + window + 1]
+            if (m - self.boundaries[-1] > window and y[m] < min(before) and y[m] <= min(after)
+                    and self._segment_max - y[m] >= depth and max(after) - y[m] >= depth):
+                self.boundaries.append(m)
+                self._segment_max = -math.inf
+            self._next_m += 1
+        if self._finished:  # a minimum without its full look-ahead would leave too short a segment
+            self._next_m = len(y)
+
+    def _keyframe_decidable(self, d: int) -> bool:
+        n = len(self.consistency)
+        if d >= n:
+            return False
+        if self._finished:
+            return True
+        ahead = d + self.params.peak_window
+        return ahead < len(self._z.out) and ahead < self._next_m
+
+    def _segment_end(self) -> int:
+        """The first frame after the segment being decided (or past the sequence when not known yet)."""
+        following = self._segment_index + 1
+        return self.boundaries[following] if following < len(self.boundaries) else len(self.consistency)
+
+    def _draw_gap(self) -> int | None:
+        gap = self.params.max_gap
+        return None if gap is None else int(self._rng.integers(math.ceil(gap / 2), gap + 1))
+
+    def _decide_keyframe(self, d: int) -> list[KeyShotEvent]:
+        z, window = self._z.out, self.params.peak_window
+        start, end = self.boundaries[self._segment_index], self._segment_end()
+        if d == start:
+            self._segment_keyframes = []
+            gap = self._draw_gap()
+            self._due = None if gap is None else start + gap
+        before = z[max(start, d - window):d]
+        after = z[d + 1:min(end, d + window + 1)]
+        peak = (not before or z[d] > max(before)) and (not after or z[d] >= max(after))
+        rising = bool(after) and max(after) > z[d]  # a peak is coming: an intermediate key-frame waits
+        events = []
+        if peak or (self._due is not None and d >= self._due and not rising):
+            self.keyframes.append(d)
+            self._segment_keyframes.append(d)
+            gap = self._draw_gap()
+            self._due = None if gap is None else d + gap
+            events.append(KeyShotEvent("keyframe", d))
+        if d + 1 == end and (end < len(self.consistency) or self._finished):
+            c = self.consistency
+            keyshot = max(self._segment_keyframes, key=lambda k: (c[k], -k))
+            segment = Segment(start, d, keyshot)
+            self.segments.append(segment)
+            events.append(KeyShotEvent("segment", d, segment=segment))
+            self._segment_index += 1
+        return events
+
+
+def segment_consistency(consistency: np.ndarray, params: SegmentParams) -> tuple[list[Segment], list[int]]:
+    """Batch form of :class:`StreamingSegmenter`: ``(segments, keyframes)`` of a whole curve.
+
+    Shape: consistency ``(N,)``.
+    """
+    segmenter = StreamingSegmenter(params)
+    for value in np.asarray(consistency, dtype=np.float64).ravel():
+        segmenter.push(value)
+    segmenter.flush()
+    return segmenter.segments, segmenter.keyframes
+
+
+def appearance_similarity_matrix(key_histograms: np.ndarray, histograms: np.ndarray,
+                                 chunk: int = 4096) -> np.ndarray:
+    """Mean over grid cells of the histogram intersection between every key-frame and every frame.
+
+    Args:
+        key_histograms: the key-frames' grid histograms (each cell normalised to sum 1).
+        histograms: every frame's grid histograms, same grid and bins.
+        chunk: frames compared at once (bounds the temporary memory).
+
+    Shape:
+        key_histograms ``(K, rows, columns, bins)``, histograms ``(N, rows, columns, bins)`` -> ``(K, N)``
+        float32 in [0, 1].
+    """
+    key_histograms = np.asarray(key_histograms, dtype=np.float32)
+    histograms = np.asarray(histograms)
+    if key_histograms.ndim != 4 or histograms.ndim != 4 or key_histograms.shape[1:] != histograms.shape[1:]:
+        raise ShapeError(f"appearance_similarity_matrix: expected (K, rows, columns, bins) and (N, rows, columns, "
+                         f"bins) with the same grid, got {key_histograms.shape} and {histograms.shape}")
+    cells, bins = histograms.shape[1] * histograms.shape[2], histograms.shape[3]
+    keys = key_histograms.reshape(len(key_histograms), 1, cells, bins)
+    out = np.empty((len(key_histograms), len(histograms)), np.float32)
+    for lo in range(0, len(histograms), chunk):
+        block = histograms[lo:lo + chunk].astype(np.float32).reshape(1, -1, cells, bins)
+        out[:, lo:lo + block.shape[1]] = np.minimum(keys, block).sum(-1).mean(-1)
+    return out

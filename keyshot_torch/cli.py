@@ -86,6 +86,14 @@ def cmd_ate(args: argparse.Namespace) -> None:
         _print_summary(stats)
 
 
+def cmd_reconstruct(args: argparse.Namespace) -> None:
+    from .commands.reconstruct import reconstruct_command
+
+    _print_summary(reconstruct_command(args.sequence, args.out, keyframes_csv=args.keyframes,
+                                       poses_tum=args.poses, ground_truth=args.ground_truth,
+                                       config_path=args.config, progress=not args.quiet, tum_frame=args.tum_frame))
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     from .demo import run_demo
 
@@ -169,6 +177,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="largest timestamp difference (s) of associated poses; KITTI rows pair by index")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG: top view and error over time")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = add("reconstruct", cmd_reconstruct, "Dense stereo reconstruction from key-frames: SGBM disparity, "
+            "view-cuboid voxel merging, Poisson surface; writes points.ply, mesh.ply, reconstruction.json and a picture.")
+    p.add_argument("sequence", type=Path, metavar="SEQUENCE", help="a stereo EuRoC or synthetic world folder")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--keyframes", type=Path, default=None,
+                   help="keyframes.csv (t_ns,frame_index,reason) from `keyshot select`/`odometry`; "
+                        "default: every keyframe_every-th frame of the config")
+    p.add_argument("--poses", type=Path, default=None, help="TUM trajectory of the key-frame poses")
+    p.add_argument("--tum-frame", choices=("body", "cam0"), default="body",
+                   help="which frame the --poses file describes")
+    p.add_argument("--ground-truth", action="store_true", help="use the sequence's ground-truth poses")
+    p.add_argument("--config", type=Path, default=None, help="YAML of ReconstructionConfig")
 
     p = add("demo", cmd_demo, "Run the whole mission on an embedded default and write an index of results.")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")

@@ -148,3 +148,15 @@ def test_written_world_reads_back_as_generated(handheld):
     residual = imu.accel_m_s2 - noise_free.accel_m_s2
     assert 0.5 * expected_std < residual.std() < 3 * expected_std
     assert seq.euroc.imu_noise["accelerometer_noise_density"] == ImuConfig().accelerometer_noise_density
+
+
+def test_every_shipped_config_builds_its_world():
+    """Both EuRoC playbacks (their 1.4e18 ns stamps) and the hand-held default build without rendering."""
+    from keyshot_torch.synth.generate import build_world
+
+    shared_path("euroc_gt")
+    for name in ("handheld.yaml", "euroc_mh01.yaml", "euroc_v101.yaml"):
+        path = PROJECT_ROOT / "configs/synth" / name
+        world = build_world(load_config(SynthConfig, path), path)
+        assert len(world.frame_t_ns) >= 500 and np.all(np.diff(world.frame_t_ns) > 0)
+        assert np.all(world.frame_t_ns <= world.trajectory.end_ns)

@@ -43,26 +43,28 @@ class SelectionResult:
         return counts
 
 
-def observations_for(path: str | Path, front_end: str) -> tuple[Iterator[FrameObservation], int]:
-    """The observation stream of ``path`` through ``front_end`` and its frame count."""
+def observations_for(path: str | Path, front_end: str, with_images: bool = False
+                     ) -> tuple[Iterator[FrameObservation], int]:
+    """The observation stream of ``path`` through ``front_end`` and its frame count; ``with_images`` attaches
+    the (cam0 or rectified left) image to every observation."""
     if front_end not in FRONT_ENDS:
         raise InputError(f"unknown front end {front_end!r}; expected one of {', '.join(FRONT_ENDS)}")
     path = Path(path)
     if front_end == "oracle":
         from ..sources.synthetic import SyntheticSequence
-        from ..tracking.oracle import oracle_observations
+        from ..tracking.oracle import OracleConfig, oracle_observations
 
         if not (path / "labels.json").is_file():
             raise InputError(f"{path}: the oracle front end needs a synthetic world folder (from `keyshot synth`); "
                              "use --front-end stereo for recorded data")
         sequence = SyntheticSequence(path)
-        return oracle_observations(sequence), len(sequence.euroc)
+        return oracle_observations(sequence, OracleConfig(with_images=with_images)), len(sequence.euroc)
     from ..sources.euroc import EurocSequence
-    from ..tracking.frontend import stereo_observations
+    from ..tracking.frontend import FrontEndConfig, stereo_observations
 
     sequence = EurocSequence(path)
     poses = "groundtruth" if sequence.groundtruth is not None else None
-    return stereo_observations(sequence, poses=poses), len(sequence)
+    return stereo_observations(sequence, FrontEndConfig(keep_image=with_images), poses=poses), len(sequence)
 
 
 def run_selection(selector: Selector, observations: Iterator[FrameObservation], total: int | None = None,
@@ -117,7 +119,7 @@ def select_command(sequence: str | Path, selector_name: str, config_path: str | 
     """The whole ``keyshot select`` run; returns its summary."""
     params = load_yaml(config_path) if config_path is not None else None
     selector = make_selector(selector_name, params)
-    observations, total = observations_for(sequence, front_end)
+    observations, total = observations_for(sequence, front_end, with_images=selector.needs_image)
     result = run_selection(selector, observations, total, progress)
     if out_dir is not None:
         write_selection(result, selector, out_dir)

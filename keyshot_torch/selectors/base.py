@@ -42,6 +42,7 @@ class Selector(abc.ABC):
     Class attributes:
         name: the registry name.
         stats_keys: the keys of ``last_stats``, in order.
+        needs_image: True when the selector reads ``FrameObservation.image`` (front ends then attach it).
 
     Instance attributes:
         latency: a decision for frame t is emitted while processing frame ``t + latency`` at the latest
@@ -51,6 +52,7 @@ class Selector(abc.ABC):
 
     name: ClassVar[str] = ""
     stats_keys: ClassVar[tuple[str, ...]] = ()
+    needs_image: ClassVar[bool] = False
 
     def __init__(self) -> None:
         self.latency = 0

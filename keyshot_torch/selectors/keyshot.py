@@ -22,6 +22,8 @@ from .base import FIRST, Selector, keyframe, non_key
 class KeyShotSelector(Selector):
     """The key-shot method's key-frames: consistency peaks, intermediate draws and key-shots."""
 
+    needs_image = True
+
     name = "keyshot"
     stats_keys = ("mean_similarity", "motion_confidence", "motion_flag", "key_models")
 

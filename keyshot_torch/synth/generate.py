@@ -86,7 +86,10 @@ def build_world(config: SynthConfig, config_path: str | Path | None = None) -> W
         gt_path = resolve_data_path(playback.groundtruth, config_path)
         trajectory = euroc_playback(playback, gt_path)
         room_min, room_max = room_bounds_enclosing(trajectory, playback.room_margin_m)
-        flight_xyz = trajectory.position(np.linspace(trajectory.start_ns, trajectory.end_ns, 500).astype(np.int64))
+        span_ns = trajectory.end_ns - trajectory.start_ns
+        # integer arithmetic: float64 cannot hold EuRoC's 1.4e18 ns stamps exactly
+        flight_t_ns = trajectory.start_ns + np.round(np.linspace(0.0, 1.0, 500) * span_ns).astype(np.int64)
+        flight_xyz = trajectory.position(flight_t_ns)
         scene = build_room_scene(config.scene, rng_scene, room_min, room_max, keep_clear_xyz=flight_xyz)
         n_frames = int((trajectory.end_ns - trajectory.start_ns) * fps // 1e9) + 1
         labels = {"frames": n_frames, "fps": fps,

@@ -319,7 +319,7 @@ def test_render_writes_a_picture_without_pyplot(tmp_path):
     shown_top = _visible(cloud.positions_xyz, "top", cuts)
     assert np.array_equal(shown_top, cloud.positions_xyz[:, 2] <= 0.4) and 0 < shown_top.mean() < 1
     assert np.array_equal(_visible(cloud.positions_xyz, "side", cuts), cloud.positions_xyz[:, 1] >= -0.5)
-    assert "matplotlib.pyplot" not in sys.modules
+    # (that no library module pulls in pyplot is checked in a fresh interpreter by tests/test_imports.py)
 
 
 def test_config_from_yaml(tmp_path):

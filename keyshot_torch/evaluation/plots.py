@@ -4,26 +4,27 @@ Uses matplotlib's object API on the Agg canvas (no pyplot state), so it works he
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from ..errors import InputError
+from ..report.figure import new_figure, save_png
 from ..types import Trajectory
 from .ate import ErrorStats
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-def trajectory_figure(ref: Trajectory, est_aligned: Trajectory, errors: ErrorStats) -> Figure:
+
+def trajectory_figure(ref: Trajectory, est_aligned: Trajectory, errors: ErrorStats) -> "Figure":
     """A two-panel figure: x-y top view, and error over time.
 
     The estimate is drawn as a thin line, with its poses that carry an error (matched by ``errors.t_ns``)
     as points coloured by the error. Time is in seconds since the first error.
     """
-    figure = Figure(figsize=(12, 5), dpi=100, layout="constrained")
-    FigureCanvasAgg(figure)
+    figure = new_figure(12, 5)
     top, over_time = figure.subplots(1, 2, width_ratios=(1, 1.3))
 
     top.plot(ref.positions_xyz[:, 0], ref.positions_xyz[:, 1], color="0.35", lw=1.2, label="reference")
@@ -62,11 +63,4 @@ def plot_trajectories(ref: Trajectory, est_aligned: Trajectory, errors: ErrorSta
         raise InputError(f"{path}: no errors to plot")
     if not path.parent.is_dir():
         raise InputError(f"{path}: folder {path.parent} does not exist")
-    figure = trajectory_figure(ref, est_aligned, errors)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        figure.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return save_png(trajectory_figure(ref, est_aligned, errors), path)

@@ -13,17 +13,18 @@ their colour the mean of their vertex colours times a Lambert shade towards the 
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import PolyCollection
-from matplotlib.figure import Figure
 
 from ..errors import InputError
+from ..report.figure import new_figure, save_png
 from .dense import PointCloud
 from .surface import TriangleMesh
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 # image axes, the axis along which the view looks, and its sign (depth = sign * coordinate)
 VIEWS = {"top": ((0, 1), 2, -1.0), "side": ((0, 2), 1, 1.0)}
@@ -72,6 +73,8 @@ def _draw_mesh(ax, mesh: TriangleMesh, view: str, cuts: dict, max_triangles: int
     order = np.argsort(-direction * corners[:, :, depth_axis].mean(axis=1), kind="stable")
     polygons = corners[order][:, :, [a, b]]
     colors = np.clip(colors[order], 0, 1)  # edges in the face colour close the hairline gaps between faces
+    from matplotlib.collections import PolyCollection
+
     ax.add_collection(PolyCollection(polygons, facecolors=colors, edgecolors=colors, linewidths=0.3,
                                      antialiaseds=False, rasterized=True))
     if len(polygons):
@@ -81,10 +84,9 @@ def _draw_mesh(ax, mesh: TriangleMesh, view: str, cuts: dict, max_triangles: int
 
 def reconstruction_figure(cloud: PointCloud, mesh: TriangleMesh, camera_xyz: np.ndarray | None = None,
                           max_points: int = 60_000, max_triangles: int = 200_000,
-                          cut_margin_m: float = 0.3, title: str = "") -> Figure:
+                          cut_margin_m: float = 0.3, title: str = "") -> "Figure":
     """The four-panel figure of the module docstring. Shape: ``camera_xyz`` ``(K, 3)`` world, or None."""
-    figure = Figure(figsize=(13, 10), dpi=100, layout="constrained")
-    FigureCanvasAgg(figure)
+    figure = new_figure(13, 10)
     axes = figure.subplots(2, 2)
     cuts = _cuts(cloud, camera_xyz, cut_margin_m)
     for col, view in enumerate(VIEWS):
@@ -111,11 +113,4 @@ def save_reconstruction_png(path: str | Path, cloud: PointCloud, mesh: TriangleM
     path = Path(path)
     if not path.parent.is_dir():
         raise InputError(f"{path}: folder {path.parent} does not exist")
-    figure = reconstruction_figure(cloud, mesh, camera_xyz, **options)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        figure.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return save_png(reconstruction_figure(cloud, mesh, camera_xyz, **options), path)

@@ -9,26 +9,26 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib import colormaps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from ..appearance.result import KeyShotResult
+from .figure import new_figure
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 PLOT_FILES = {"consistency": "consistency.png", "similarity_matrix": "similarity_matrix.png",
               "scene_similarity": "scene_similarity.png"}
 _DPI = 100
 
 
-def _figure(height_in: float = 3.6) -> Figure:
-    fig = Figure(figsize=(11, height_in), dpi=_DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
+def _figure(height_in: float = 3.6) -> "Figure":
+    return new_figure(11, height_in, _DPI)
 
 
-def _save(fig: Figure, path: str | Path) -> Path:
+def _save(fig: "Figure", path: str | Path) -> Path:
     path = Path(path)
     fig.canvas.print_png(str(path))
     return path
@@ -108,6 +108,8 @@ def plot_scene_similarity(result: KeyShotResult, path: str | Path) -> Path:
     if matrix.ndim != 2 or matrix.size == 0:
         _empty(ax, "no key models")
     else:
+        from matplotlib import colormaps
+
         cmap = colormaps["magma"].with_extremes(bad="0.85")
         image = ax.imshow(np.ma.masked_invalid(matrix.T), aspect="auto", interpolation="nearest", cmap=cmap,
                           extent=(-0.5, matrix.shape[0] - 0.5, matrix.shape[1] - 0.5, -0.5))

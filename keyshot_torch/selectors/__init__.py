@@ -14,6 +14,8 @@ from ..errors import InputError
 from .base import AnyOf, Selector, run_selector
 from .geometric import GeometricConfig, GeometricSelector, ImuConfig, ImuSelector
 from .interval import IntervalConfig, IntervalSelector
+from .keyshot import KeyShotConfig, KeyShotSelector
+from .learned import LearnedConfig, LearnedSelector
 from .orbslam3 import OrbSlam3Config, OrbSlam3Selector
 from .vins import VinsConfig, VinsSelector
 
@@ -23,6 +25,8 @@ SELECTORS: dict[str, tuple[type[Selector], type]] = {
     VinsSelector.name: (VinsSelector, VinsConfig),
     IntervalSelector.name: (IntervalSelector, IntervalConfig),
     ImuSelector.name: (ImuSelector, ImuConfig),
+    LearnedSelector.name: (LearnedSelector, LearnedConfig),
+    KeyShotSelector.name: (KeyShotSelector, KeyShotConfig),
 }
 
 

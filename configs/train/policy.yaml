@@ -1,0 +1,34 @@
+# Training of the learned key-frame policy (python -m training / keyshot train). Defaults: training/config.py.
+# The teacher is the geometric selector (IND zones, balance, IMU trigger) on oracle observations of synthetic
+# worlds; the student sees only 2D tracks and the IMU. Splits use disjoint seeds (unseen scenes and hand-held
+# scripts); the EuRoC test window (120-180 s of MH_01) is a part of the flight that training never sees.
+seed: 0
+threads: 1
+teacher: {}              # GeometricConfig defaults; `teacher: {imu: false}` trains against the visual criteria only
+data:
+  train:
+    - {synth: configs/synth/handheld.yaml, seeds: [1, 2, 3, 4, 5, 6, 7, 8]}
+    - {synth: configs/synth/euroc_mh01.yaml, seeds: [1, 2], start_s: [0.0, 60.0], duration_s: 60.0}
+  val:
+    - {synth: configs/synth/handheld.yaml, seeds: [50]}
+    - {synth: configs/synth/euroc_mh01.yaml, seeds: [50], start_s: [30.0], duration_s: 30.0}
+  test:
+    - {synth: configs/synth/handheld.yaml, seeds: [100, 101, 102, 103]}
+    - {synth: configs/synth/euroc_mh01.yaml, seeds: [100, 101], start_s: [120.0], duration_s: 60.0}
+  depth_scale: 4
+  test_depth_scale: 1
+  cache_dir: out/policy_cache
+  batch_size: 64
+model: {hidden_size: 32, head_size: 32}
+optim: {lr: 0.003, weight_decay: 0.0001, pos_weight: null, pos_weight_power: 0.5}
+dagger: {rounds: 2, first_epoch: 15, every_epochs: 5, threshold: 0.5}
+trainer:
+  accelerator: cpu
+  devices: 1
+  strategy: auto
+  precision: 32-true
+  max_epochs: 25
+  log_every_n_steps: 5
+  gradient_clip_val: 1.0
+  deterministic: true
+evaluation: {tolerance: 2, threshold: 0.5}

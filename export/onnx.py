@@ -1,0 +1,170 @@
+"""Export of a trained policy to ONNX, with its contract in the metadata and a parity check against torch.
+
+The exported graph is :class:`~keyshot_torch.policy.model.StreamingPolicy`: inputs ``features (B, F)`` (raw, as
+:class:`~keyshot_torch.policy.features.PolicyFeatureExtractor` computes them; the normalisation is inside the
+graph) and ``state (B, H)``; outputs ``probability (B,)`` and ``state_out (B, H)``; the batch axis is dynamic, so
+one stream (B = 1) or many can be run. The metadata (``keyshot.*`` keys, see :mod:`keyshot_torch.policy.runtime`)
+holds the feature names, the normalisation mean and std (JSON lists; informative, the graph already applies them),
+the policy version, the training config hash and the state size; :class:`~keyshot_torch.policy.runtime.OnnxPolicy`
+checks names and version when it loads the file.
+
+Parity check (:func:`check_parity`): torch and onnxruntime stream the same recorded features, each resetting its
+state at its own key-frames (``probability > threshold``), and must agree on every probability to ``atol`` and on
+every decision; a batch of two streams checks the dynamic batch axis. The recorded features are the
+``parity_features.npz`` that training writes beside ``policy.pt`` (the features of a test roll-out), or
+``features`` given by the caller; without either, 500 frames drawn from the normalisation's Gaussian (seed 0).
+"""
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from keyshot_torch.errors import InputError
+from keyshot_torch.policy.features import FEATURE_NAMES
+from keyshot_torch.policy.runtime import (INPUT_NAMES, META_CONFIG_HASH, META_FEATURE_NAMES, META_MEAN, META_STATE_SIZE,
+                                          META_STD, META_VERSION, OUTPUT_NAMES, OnnxPolicy, TorchPolicy, read_bundle)
+
+PARITY_ATOL = 1e-5
+OPSET = 20
+
+
+@dataclass(frozen=True)
+class ParityReport:
+    """Torch against onnxruntime on ``frames`` streamed frames."""
+
+    frames: int
+    max_abs_difference: float
+    decisions_equal: bool
+    keyframes_torch: int
+    keyframes_onnx: int
+    batch_max_abs_difference: float
+    atol: float
+
+    @property
+    def ok(self) -> bool:
+        return self.decisions_equal and max(self.max_abs_difference, self.batch_max_abs_difference) <= self.atol
+
+
+def _stream(policy, features: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Probabilities and decisions of one stream, the state reset at each key-frame (frame 0 is one)."""
+    probabilities, decisions, state = np.zeros(len(features)), np.zeros(len(features), bool), None
+    for t, x in enumerate(features):
+        probabilities[t], state = policy.step(x, state)
+        decisions[t] = t == 0 or probabilities[t] > threshold
+        if decisions[t]:
+            state = None
+    return probabilities, decisions
+
+
+def check_parity(torch_policy: TorchPolicy, onnx_policy: OnnxPolicy, features: np.ndarray, threshold: float = 0.5,
+                 atol: float = PARITY_ATOL) -> ParityReport:
+    """Compare the two runtimes on recorded ``features`` (``(N, F)``); see the module docstring."""
+    features = np.asarray(features, dtype=np.float32)
+    p_torch, d_torch = _stream(torch_policy, features, threshold)
+    p_onnx, d_onnx = _stream(onnx_policy, features, threshold)
+    pair = np.stack([features, features[::-1]], axis=1)  # two streams in one batch
+    batch_diff, state_torch, state_onnx = 0.0, None, None
+    for x in pair[:200]:
+        a, state_torch = torch_policy.step(x, state_torch)
+        b, state_onnx = onnx_policy.step(x, state_onnx)
+        batch_diff = max(batch_diff, float(np.abs(a - b).max()))
+    return ParityReport(len(features), float(np.abs(p_torch - p_onnx).max()), bool(np.array_equal(d_torch, d_onnx)),
+                        int(d_torch.sum()), int(d_onnx.sum()), batch_diff, atol)
+
+
+def _recorded_features(checkpoint: Path, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    for folder in (checkpoint.parent, checkpoint.parent.parent):
+        path = folder / "parity_features.npz"
+        if path.is_file():
+            with np.load(path) as data:
+                return data["features"]
+    rng = np.random.default_rng(0)
+    return (mean + std * rng.standard_normal((500, len(mean)))).astype(np.float32)
+
+
+def export_policy(checkpoint: str | Path, out_path: str | Path, *, features: np.ndarray | None = None,
+                  threshold: float = 0.5, dynamo: bool = True) -> Path:
+    """Write the policy of ``checkpoint`` to ``out_path`` as ONNX (see :func:`export_policy_with_report`).
+
+    Returns:
+        ``out_path``.
+    """
+    return export_policy_with_report(checkpoint, out_path, features=features, threshold=threshold,
+                                     dynamo=dynamo)[0]
+
+
+def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, features: np.ndarray | None = None,
+                              threshold: float = 0.5, dynamo: bool = True) -> tuple[Path, ParityReport]:
+    """Write the policy of ``checkpoint`` (``policy.pt`` or the Lightning ``last.ckpt``) to ``out_path`` as ONNX.
+
+    ``dynamo`` picks torch's default exporter (True) or the TorchScript one (False, faster to run, deprecated).
+    The file appears only when the parity check passes.
+
+    Returns:
+        ``out_path`` and the parity report.
+
+    Raises:
+        InputError, FormatError: a missing or foreign checkpoint, or one trained on other features / version.
+        RuntimeError: onnxruntime and torch disagree (the file is not written).
+    """
+    checkpoint, out_path = Path(checkpoint), Path(out_path)
+    if out_path.suffix != ".onnx":
+        raise InputError(f"{out_path}: the exported policy file must end in .onnx")
+    bundle = read_bundle(checkpoint)
+    policy = bundle.build()
+    example = (torch.zeros(2, len(FEATURE_NAMES)), torch.zeros(2, bundle.hidden_size))
+    staging = out_path.with_name(f"{out_path.stem}.tmp-{os.getpid()}.onnx")
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        _export_graph(policy, example, staging, dynamo)
+        _write_metadata(staging, {
+            META_FEATURE_NAMES: json.dumps(list(bundle.feature_names)), META_VERSION: str(bundle.version),
+            META_MEAN: json.dumps([float(v) for v in bundle.mean]), META_STD: json.dumps([float(v) for v in bundle.std]),
+            META_CONFIG_HASH: bundle.config_hash, META_STATE_SIZE: str(bundle.hidden_size)})
+        recorded = features if features is not None else _recorded_features(checkpoint, bundle.mean, bundle.std)
+        report = check_parity(TorchPolicy(policy), OnnxPolicy(staging), recorded, threshold)
+        if not report.ok:
+            raise RuntimeError(f"{out_path}: onnxruntime disagrees with torch: {report}")
+        staging.replace(out_path)
+    finally:
+        staging.unlink(missing_ok=True)
+    return out_path, report
+
+
+def _export_graph(policy: torch.nn.Module, example: tuple, path: Path, dynamo: bool) -> None:
+    names = {"input_names": list(INPUT_NAMES), "output_names": list(OUTPUT_NAMES)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # both exporters warn at length about internals of nn.GRU
+        if dynamo:
+            batch = torch.export.Dim("batch")
+            program = torch.onnx.export(policy, example, dynamo=True, verbose=False, opset_version=OPSET,
+                                        dynamic_shapes={"features": {0: batch}, "state": {0: batch}}, **names)
+            program.save(str(path))
+        else:
+            axes = {name: {0: "batch"} for name in INPUT_NAMES + OUTPUT_NAMES}
+            torch.onnx.export(policy, example, str(path), dynamo=False, opset_version=OPSET, dynamic_axes=axes,
+                              **names)
+
+
+def _write_metadata(path: Path, metadata: dict[str, str]) -> None:
+    import onnx
+
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    for key, value in metadata.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.save(model, str(path))
+
+
+def parity_summary(report: ParityReport) -> str:
+    return (f"parity on {report.frames} frames: max |p_torch - p_onnx| = {report.max_abs_difference:.2e} "
+            f"(batch of 2: {report.batch_max_abs_difference:.2e}), decisions "
+            f"{'identical' if report.decisions_equal else 'DIFFERENT'} ({report.keyframes_torch} key-frames)")
+

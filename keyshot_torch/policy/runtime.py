@@ -1,0 +1,249 @@
+"""Running a trained policy: :class:`TorchPolicy` (a policy file from training) and :class:`OnnxPolicy`
+(an exported ``.onnx``, run by onnxruntime) with the same call.
+
+``step(features, state) -> (probability, state)`` takes the raw features of
+:class:`~keyshot_torch.policy.features.PolicyFeatureExtractor` (``(F,)`` for one stream or ``(B, F)``) and the
+recurrent state (None: the initial state) and returns the key-frame probability and the new state, as numpy.
+
+Policy file (``policy.pt``, written by training; also embedded in its Lightning checkpoint under ``"policy"``): a
+``torch.save`` mapping with ``format`` (:data:`BUNDLE_FORMAT`), ``version``, ``feature_names``, ``mean``, ``std``,
+``hidden_size``, ``head_size``, ``state_dict`` (of :class:`KeyframePolicyNet`) and ``config_hash``.
+ONNX metadata (:data:`METADATA_KEYS`): the same names, version, normalisation (JSON lists) and hash, plus
+``state_size``. Both loaders check the contract at load time: feature names and version different from this
+build's raise :class:`InputError` naming the file and the difference.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import FormatError, InputError, ShapeError
+from .features import FEATURE_NAMES, POLICY_VERSION
+from .model import KeyframePolicyNet, StreamingPolicy
+
+BUNDLE_FORMAT = "keyshot-policy"
+BUNDLE_KEYS = ("format", "version", "feature_names", "mean", "std", "hidden_size", "head_size", "state_dict",
+               "config_hash")
+META_FEATURE_NAMES = "keyshot.feature_names"
+META_VERSION = "keyshot.policy_version"
+META_MEAN = "keyshot.normalisation_mean"
+META_STD = "keyshot.normalisation_std"
+META_CONFIG_HASH = "keyshot.training_config_hash"
+META_STATE_SIZE = "keyshot.state_size"
+METADATA_KEYS = (META_FEATURE_NAMES, META_VERSION, META_MEAN, META_STD, META_CONFIG_HASH, META_STATE_SIZE)
+INPUT_NAMES = ("features", "state")
+OUTPUT_NAMES = ("probability", "state_out")
+
+
+def check_contract(path: str | Path, feature_names, version) -> None:
+    """Raise :class:`InputError` unless a policy file's feature names and version are this build's."""
+    names = tuple(feature_names)
+    if names != FEATURE_NAMES:
+        missing = [n for n in FEATURE_NAMES if n not in names]
+        extra = [n for n in names if n not in FEATURE_NAMES]
+        detail = (f"missing {missing}" if missing else "") + ("; " if missing and extra else "") + \
+                 (f"unknown {extra}" if extra else "")
+        raise InputError(f"{path}: the policy was trained on other features than this build computes "
+                         f"({detail or 'same names in another order'}); expected {list(FEATURE_NAMES)}")
+    if str(version) != str(POLICY_VERSION):
+        raise InputError(f"{path}: policy version {version} does not match this build's version {POLICY_VERSION}; "
+                         "retrain or re-export the policy")
+
+
+@dataclass(frozen=True)
+class PolicyBundle:
+    """A trained policy as plain values: the contract, the normalisation, the network's size and weights.
+
+    Shape: mean, std ``(F,)`` float32.
+    """
+
+    feature_names: tuple[str, ...]
+    version: int
+    mean: np.ndarray
+    std: np.ndarray
+    hidden_size: int
+    head_size: int
+    state_dict: dict
+    config_hash: str
+
+    def to_dict(self) -> dict:
+        return {"format": BUNDLE_FORMAT, "version": self.version, "feature_names": list(self.feature_names),
+                "mean": torch.as_tensor(self.mean, dtype=torch.float32),
+                "std": torch.as_tensor(self.std, dtype=torch.float32), "hidden_size": self.hidden_size,
+                "head_size": self.head_size, "state_dict": self.state_dict, "config_hash": self.config_hash}
+
+    @staticmethod
+    def from_model(model: KeyframePolicyNet, mean, std, config_hash: str) -> "PolicyBundle":
+        state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        head_size = model.head[0].out_features
+        return PolicyBundle(FEATURE_NAMES, POLICY_VERSION, np.asarray(mean, np.float32), np.asarray(std, np.float32),
+                            model.hidden_size, head_size, state, config_hash)
+
+    def build(self) -> StreamingPolicy:
+        """The deployable module (in eval mode)."""
+        model = KeyframePolicyNet(len(self.feature_names), self.hidden_size, self.head_size)
+        model.load_state_dict(self.state_dict)
+        return StreamingPolicy(model, torch.as_tensor(self.mean), torch.as_tensor(self.std)).eval()
+
+
+def save_bundle(bundle: PolicyBundle, path: str | Path) -> Path:
+    """Write a policy file atomically (temporary name, then rename)."""
+    path = Path(path)
+    staging = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    try:
+        torch.save(bundle.to_dict(), staging)
+        staging.replace(path)
+    finally:
+        staging.unlink(missing_ok=True)
+    return path
+
+
+def read_bundle(path: str | Path, check: bool = True) -> PolicyBundle:
+    """Read a policy file or a training checkpoint that embeds one (key ``"policy"``).
+
+    Raises:
+        InputError: missing file; with ``check``, feature names or version other than this build's.
+        FormatError: not a policy file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: policy file not found")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a foreign or damaged file
+        raise FormatError(path, f"not a policy file or checkpoint ({type(exc).__name__}: {exc})") from None
+    if isinstance(data, dict) and "policy" in data:
+        data = data["policy"]
+    if not isinstance(data, dict) or data.get("format") != BUNDLE_FORMAT:
+        raise FormatError(path, f"not a policy file: expected a mapping with format {BUNDLE_FORMAT!r}")
+    missing = [k for k in BUNDLE_KEYS if k not in data]
+    if missing:
+        raise FormatError(path, f"policy file lacks {', '.join(missing)}")
+    if check:
+        check_contract(path, data["feature_names"], data["version"])
+    return PolicyBundle(tuple(data["feature_names"]), int(data["version"]), np.asarray(data["mean"], np.float32),
+                        np.asarray(data["std"], np.float32), int(data["hidden_size"]), int(data["head_size"]),
+                        data["state_dict"], str(data["config_hash"]))
+
+
+def _batched(features, state, state_size: int) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(B, F)`` features and ``(B, H)`` state as float32, and whether the input was a single ``(F,)`` vector."""
+    x = np.asarray(features, dtype=np.float32)
+    single = x.ndim == 1
+    if single:
+        x = x[None]
+    if x.ndim != 2 or x.shape[1] != len(FEATURE_NAMES):
+        raise ShapeError(f"policy step: features must be ({len(FEATURE_NAMES)},) or (B, {len(FEATURE_NAMES)}), "
+                         f"got {np.shape(features)}")
+    if state is None:
+        h = np.zeros((len(x), state_size), dtype=np.float32)
+    else:
+        h = np.asarray(state, dtype=np.float32)
+        h = h[None] if h.ndim == 1 else h
+        if h.shape != (len(x), state_size):
+            raise ShapeError(f"policy step: state must be ({state_size},) or ({len(x)}, {state_size}), "
+                             f"got {np.shape(state)}")
+    return x, h, single
+
+
+def _unbatched(probability: np.ndarray, state: np.ndarray, single: bool):
+    probability = np.asarray(probability, dtype=np.float32).reshape(-1)
+    state = np.asarray(state, dtype=np.float32)
+    return (float(probability[0]), state[0]) if single else (probability, state)
+
+
+class TorchPolicy:
+    """A policy run by torch. Build it from a :class:`StreamingPolicy` or load a policy file (:meth:`load`)."""
+
+    def __init__(self, policy: StreamingPolicy):
+        self.policy = policy.eval()
+        self.state_size = policy.model.hidden_size
+        self.feature_names = FEATURE_NAMES
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TorchPolicy":
+        return cls(read_bundle(path).build())
+
+    def initial_state(self, batch: int | None = None) -> np.ndarray:
+        """Shape: ``(H,)``, or ``(batch, H)``."""
+        return np.zeros((self.state_size,) if batch is None else (batch, self.state_size), dtype=np.float32)
+
+    def step(self, features, state=None):
+        """One frame: ``(F,)`` -> ``(float, (H,))``, or ``(B, F)`` -> ``((B,), (B, H))``."""
+        x, h, single = _batched(features, state, self.state_size)
+        with torch.no_grad():
+            probability, h = self.policy(torch.from_numpy(x), torch.from_numpy(h))
+        return _unbatched(probability.numpy(), h.numpy(), single)
+
+
+class OnnxPolicy:
+    """A policy run by onnxruntime from an exported ``.onnx`` (see :func:`export.onnx.export_policy`).
+
+    Attributes from the metadata: ``feature_names``, ``version``, ``mean``, ``std``, ``config_hash``,
+    ``state_size``.
+    """
+
+    def __init__(self, path: str | Path, threads: int = 1):
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"{path}: ONNX policy file not found")
+        import onnxruntime  # imported here: it writes a cache under ~ when imported
+
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        try:
+            self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
+            raise FormatError(path, f"not a readable ONNX model ({type(exc).__name__}: {exc})") from None
+        meta = self.session.get_modelmeta().custom_metadata_map
+        missing = [k for k in METADATA_KEYS if k not in meta]
+        if missing:
+            raise FormatError(path, f"ONNX metadata lacks {', '.join(missing)}: not exported by keyshot export")
+        try:
+            names = json.loads(meta[META_FEATURE_NAMES])
+            self.mean = np.asarray(json.loads(meta[META_MEAN]), np.float32)
+            self.std = np.asarray(json.loads(meta[META_STD]), np.float32)
+            self.state_size = int(meta[META_STATE_SIZE])
+        except (ValueError, TypeError) as exc:
+            raise FormatError(path, f"unreadable ONNX metadata ({exc})") from None
+        check_contract(path, names, meta[META_VERSION])
+        inputs = [i.name for i in self.session.get_inputs()]
+        outputs = [o.name for o in self.session.get_outputs()]
+        if tuple(inputs) != INPUT_NAMES or tuple(outputs) != OUTPUT_NAMES:
+            raise FormatError(path, f"expected inputs {list(INPUT_NAMES)} and outputs {list(OUTPUT_NAMES)}, "
+                                    f"got {inputs} and {outputs}")
+        self.path = path
+        self.feature_names = FEATURE_NAMES
+        self.version = int(meta[META_VERSION])
+        self.config_hash = meta[META_CONFIG_HASH]
+
+    @classmethod
+    def load(cls, path: str | Path) -> "OnnxPolicy":
+        return cls(path)
+
+    def initial_state(self, batch: int | None = None) -> np.ndarray:
+        return np.zeros((self.state_size,) if batch is None else (batch, self.state_size), dtype=np.float32)
+
+    def step(self, features, state=None):
+        """One frame: ``(F,)`` -> ``(float, (H,))``, or ``(B, F)`` -> ``((B,), (B, H))``."""
+        x, h, single = _batched(features, state, self.state_size)
+        probability, h = self.session.run(list(OUTPUT_NAMES), {INPUT_NAMES[0]: x, INPUT_NAMES[1]: h})
+        return _unbatched(probability, h, single)
+
+
+def load_policy(path: str | Path, runtime: str | None = None) -> TorchPolicy | OnnxPolicy:
+    """Load a policy: ``runtime`` ``"onnx"`` or ``"torch"``, or None to choose by the file name (``.onnx``)."""
+    path = Path(path)
+    if runtime is None:
+        runtime = "onnx" if path.suffix == ".onnx" else "torch"
+    if runtime == "onnx":
+        return OnnxPolicy(path)
+    if runtime == "torch":
+        return TorchPolicy.load(path)
+    raise InputError(f"policy runtime: expected 'onnx' or 'torch', got {runtime!r}")

@@ -76,6 +76,15 @@ def cmd_select(args: argparse.Namespace) -> None:
     _print_summary(summary)
 
 
+def cmd_odometry(args: argparse.Namespace) -> None:
+    from .commands.odometry import odometry_command
+    from .config import load_yaml
+
+    params = load_yaml(args.selector_config) if args.selector_config is not None else None
+    _print_summary(odometry_command(args.sequence, args.selector, params, mode=args.mode, config_path=args.config,
+                                    out_dir=args.out, progress=not args.quiet, frames=args.frames))
+
+
 def cmd_ate(args: argparse.Namespace) -> None:
     from .commands.ate import ate_command
 
@@ -166,6 +175,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--front-end", choices=("oracle", "stereo"), default="oracle",
                    help="oracle: ground truth of a synthetic world; stereo: the real stereo tracker")
     p.add_argument("--out", type=Path, default=None, help="output folder (nothing is written without it)")
+
+    p = add("odometry", cmd_odometry, "Key-frame stereo(-inertial) odometry with a selector deciding the "
+            "key-frames; writes trajectory.tum, keyframes.tum, keyframes.csv, metrics.json (ATE) and a plot.")
+    p.add_argument("sequence", type=Path, metavar="SEQUENCE", help="a stereo EuRoC or synthetic world folder")
+    p.add_argument("--selector", required=True, help="selector name (see `keyshot selectors`)")
+    p.add_argument("--selector-config", type=Path, default=None, help="YAML mapping of the selector's parameters")
+    p.add_argument("--mode", choices=("stereo", "stereo-inertial"), default="stereo")
+    p.add_argument("--config", type=Path, default=None, help="YAML of OdometryConfig")
+    p.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
 
     p = add("ate", cmd_ate, "Absolute trajectory error of EST against REF (TUM, EuRoC csv or KITTI files, "
             "or a EuRoC folder's ground truth), with evo's definitions.")

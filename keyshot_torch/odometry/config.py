@@ -1,0 +1,121 @@
+"""Settings of the key-frame stereo(-inertial) odometry (:mod:`.stereo_vo`, :mod:`.backend`, :mod:`.motion`).
+
+The defaults live only here. Distances are metres, image quantities pixels of the rectified left camera.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from ..errors import InputError
+
+Mode = Literal["stereo", "stereo-inertial"]
+BackEnd = Literal["closed-form", "local-ba"]
+MODES = ("stereo", "stereo-inertial")
+BACK_ENDS = ("closed-form", "local-ba")
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Every setting of :class:`~keyshot_torch.odometry.stereo_vo.StereoOdometry`.
+
+    Mode and back end: ``mode`` "stereo" (vision only) or "stereo-inertial" (IMU preintegration between
+    key-frames; needs ``back_end="local-ba"``); ``back_end`` "closed-form" (key-frame poses chained from the
+    3D-3D rigid motions) or "local-ba" (those motions refined by a sliding-window bundle adjustment in gtsam).
+
+    Points: only stereo points with ``min_depth_m <= z <= max_depth_m`` give 3D positions;
+    ``disparity_sigma_px`` is the stereo matching noise that sets each point's depth uncertainty
+    ``sigma_z = z^2 / (fx b) * disparity_sigma_px``.
+
+    Tracking (non-key frames, PnP against the last key-frame): a frame needs ``min_track_matches`` key-frame
+    points with a 3D position among its tracked points and ``min_track_inliers`` PnP inliers within
+    ``pnp_reprojection_px``; ``pnp_iterations`` and ``ransac_confidence`` drive cv2.solvePnPRansac.
+
+    Key-frame to key-frame motion: the points seen with depth in both key-frames (at least
+    ``min_keyframe_matches``), filtered by an essential-matrix RANSAC (``essential_threshold_px``), then a
+    rigid-motion RANSAC (``rigid_iterations``, seeded by ``seed``) whose inlier tolerance per point is
+    ``max(rigid_min_tolerance_m, rigid_sigmas * sigma)`` with ``sigma`` the two depths' uncertainties
+    combined; at least ``min_keyframe_inliers`` inliers are needed.
+
+    Local bundle adjustment: the last ``window_keyframes`` key-frames, the oldest of them held by a prior
+    (``anchor_sigma_rad``, ``anchor_sigma_m``), the ``max_landmarks`` landmarks seen with stereo by the most of
+    them (at least ``min_landmark_keyframes``), stereo reprojection noise ``pixel_sigma`` with a Huber kernel at
+    ``huber_k`` sigmas, ``ba_iterations`` Levenberg-Marquardt iterations.
+
+    Stereo-inertial: gravity is initialised from the mean specific force of the first ``gravity_init_s``
+    seconds of IMU samples (``gravity_m_s2`` in magnitude); the first key-frame's tilt has a prior of
+    ``tilt_sigma_rad`` (its yaw and position are the gauge), its velocity ``velocity_sigma_m_s``, the biases
+    start at zero with ``accel_bias_sigma`` and ``gyro_bias_sigma``. IMU noise densities come from the
+    sequence (imu0/sensor.yaml), times ``imu_noise_scale``.
+    """
+
+    mode: Mode = "stereo"
+    back_end: BackEnd = "local-ba"
+    seed: int = 0
+    min_depth_m: float = 0.2
+    max_depth_m: float = 20.0
+    disparity_sigma_px: float = 0.3
+    min_track_matches: int = 20
+    min_track_inliers: int = 15
+    pnp_reprojection_px: float = 2.0
+    pnp_iterations: int = 100
+    ransac_confidence: float = 0.999
+    min_keyframe_matches: int = 20
+    min_keyframe_inliers: int = 12
+    essential_threshold_px: float = 1.0
+    rigid_iterations: int = 200
+    rigid_sigmas: float = 3.0
+    rigid_min_tolerance_m: float = 0.01
+    window_keyframes: int = 8
+    min_landmark_keyframes: int = 2
+    max_landmarks: int = 1000
+    pixel_sigma: float = 1.0
+    huber_k: float = 1.345
+    ba_iterations: int = 10
+    anchor_sigma_rad: float = 1e-4
+    anchor_sigma_m: float = 1e-4
+    gravity_m_s2: float = 9.81
+    gravity_init_s: float = 0.2
+    tilt_sigma_rad: float = 0.05
+    velocity_sigma_m_s: float = 1.0
+    accel_bias_sigma: float = 0.1
+    gyro_bias_sigma: float = 0.01
+    imu_noise_scale: float = 1.0
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise InputError(f"OdometryConfig.mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.back_end not in BACK_ENDS:
+            raise InputError(f"OdometryConfig.back_end: expected one of {', '.join(BACK_ENDS)}, "
+                             f"got {self.back_end!r}")
+        if self.mode == "stereo-inertial" and self.back_end != "local-ba":
+            raise InputError("OdometryConfig: mode 'stereo-inertial' needs back_end 'local-ba' (the IMU factors "
+                             "live in the bundle adjustment)")
+        checks = [("min_depth_m", 0 < self.min_depth_m < self.max_depth_m),
+                  ("disparity_sigma_px", self.disparity_sigma_px > 0),
+                  ("min_track_matches", self.min_track_matches >= 6),
+                  ("min_track_inliers", 4 <= self.min_track_inliers <= self.min_track_matches),
+                  ("pnp_reprojection_px", self.pnp_reprojection_px > 0), ("pnp_iterations", self.pnp_iterations >= 1),
+                  ("ransac_confidence", 0 < self.ransac_confidence < 1),
+                  ("min_keyframe_matches", self.min_keyframe_matches >= 5),
+                  ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),
+                  ("essential_threshold_px", self.essential_threshold_px > 0),
+                  ("rigid_iterations", self.rigid_iterations >= 1), ("rigid_sigmas", self.rigid_sigmas > 0),
+                  ("rigid_min_tolerance_m", self.rigid_min_tolerance_m > 0),
+                  ("window_keyframes", self.window_keyframes >= 2),
+                  ("min_landmark_keyframes", self.min_landmark_keyframes >= 2),
+                  ("max_landmarks", self.max_landmarks >= 3),
+                  ("pixel_sigma", self.pixel_sigma > 0), ("huber_k", self.huber_k > 0),
+                  ("ba_iterations", self.ba_iterations >= 1),
+                  ("anchor_sigma_rad", self.anchor_sigma_rad > 0), ("anchor_sigma_m", self.anchor_sigma_m > 0),
+                  ("gravity_m_s2", self.gravity_m_s2 > 0), ("gravity_init_s", self.gravity_init_s > 0),
+                  ("tilt_sigma_rad", self.tilt_sigma_rad > 0), ("velocity_sigma_m_s", self.velocity_sigma_m_s > 0),
+                  ("accel_bias_sigma", self.accel_bias_sigma > 0), ("gyro_bias_sigma", self.gyro_bias_sigma > 0),
+                  ("imu_noise_scale", self.imu_noise_scale > 0)]
+        bad = [name for name, ok in checks if not ok]
+        if bad:
+            raise InputError(f"OdometryConfig: out-of-range value for {', '.join(bad)}")
+
+    @property
+    def inertial(self) -> bool:
+        return self.mode == "stereo-inertial"

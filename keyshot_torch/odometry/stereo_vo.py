@@ -1,0 +1,386 @@
+"""Key-frame stereo(-inertial) odometry driven by a key-frame selector, frame by frame as in SLAM.
+
+Per frame t (:meth:`StereoOdometry.process`):
+
+1. **Front end** with a predicted pose: the observation (tracked ids, rectified pixels, stereo depths, and
+   world positions and normals for the selector) needs a pose before this frame's pose is known, so the front
+   end gets the odometry's own prediction (constant velocity from the last two frames; in stereo-inertial mode
+   the IMU propagation from the last key-frame once the back end has estimated its velocity and biases). The
+   front end fuses positions with it; its error is the prediction error (millimetres at 20 Hz).
+2. **Tracking** against the last key-frame K: the K points with a stereo depth that frame t still tracks
+   (persistent ids) give a PnP (:func:`~.motion.pnp_pose`): ``T_K_t``. The observation handed to the selector
+   carries this estimate as ``T_world_cam`` (never the ground truth).
+3. **Selector**: its decisions re-anchor the tracking. A key-frame decision for frame k computes the key-frame
+   to key-frame motion K -> k from the stereo 3D points of both (essential-matrix RANSAC inliers, then the
+   closed-form rigid motion in RANSAC, :mod:`.motion`), gives it to the back end (:mod:`.backend`), and k
+   becomes the anchor of the frames that follow. Selectors with a latency decide frame k while processing a
+   later frame t: the frames k+1..t were tracked against K; they are re-expressed relative to k from their
+   own tracked poses (``T_k_f = T_K_k^-1 T_K_f``), so they follow k's refined pose, and the frame records
+   for the last ``latency + 1`` frames are kept for that.
+
+Poses. Every frame stores its anchor key-frame and its pose relative to it; a frame's world pose is its
+anchor's current estimate times that relative pose (as ORB-SLAM3 saves trajectories), so the final trajectory
+reflects the back end's last refinement. The world frame is the body frame of the first frame (stereo) or,
+in stereo-inertial mode, the first body position with z up along the measured gravity (yaw 0).
+
+Tracking loss. A frame with fewer than ``min_track_matches`` key-frame points, or a PnP with fewer than
+``min_track_inliers`` inliers, is a :class:`TrackingFailure` (stage ``"track"``): its pose is the prediction
+(constant velocity, or IMU) and the odometry re-initialises there: the frame becomes a key-frame with reason
+``"recovery"`` (with that predicted pose), the anchor of the next frames. A selector's own key-frame history
+is not told about it; a late decision for a frame before a recovery key-frame is still reported as a key-frame
+but no longer re-anchors. A key-frame whose motion from the previous one cannot be computed (fewer than
+``min_keyframe_matches`` common stereo points, or too few rigid inliers) is a failure of stage ``"keyframe"``:
+its pose is then its tracked (PnP) pose.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Iterable
+
+import numpy as np
+
+from ..errors import InputError
+from ..selectors.base import Selector
+from ..tracking.frontend import FrontEndConfig, StereoFrontEnd
+from ..types import Decision, FrameObservation, ImuSamples, StereoFrame, StereoRig, Trajectory
+from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdjustment,
+                      gravity_aligned_rotation)
+from .config import OdometryConfig
+from .motion import essential_inliers, pnp_pose, rigid_motion_ransac
+
+RECOVERY = "recovery"
+
+
+@dataclass(frozen=True)
+class TrackingFailure:
+    """A frame the odometry could not localise as usual, and what it did instead.
+
+    ``stage``: ``"track"`` (frame against its key-frame) or ``"keyframe"`` (key-frame to key-frame motion);
+    ``recovery``: ``"constant-velocity"``, ``"imu"`` or ``"tracked-pose"``.
+    """
+
+    frame_index: int
+    t_ns: int
+    stage: str
+    detail: str
+    recovery: str
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class _Frame:
+    """What the odometry keeps of a recent frame. Shape: ids ``(K,)``, uv ``(K, 2)``, depth_m ``(K,)``."""
+
+    index: int
+    t_ns: int
+    ids: np.ndarray
+    uv: np.ndarray
+    depth_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class OdometryResult:
+    """The whole run.
+
+    Attributes:
+        t_ns: ``(N,)`` frame times; T_world_body: ``(N, 4, 4)`` every frame's body pose.
+        keyframes: one Decision per key-frame in frame order (selector reasons, or ``"recovery"``).
+        failures: every tracking failure, in frame order.
+        seconds: total time spent in ``front_end``, ``selector`` and ``back_end`` (tracking, key-frame
+            motion and bundle adjustment).
+    """
+
+    t_ns: np.ndarray
+    T_world_body: np.ndarray
+    keyframes: list[Decision]
+    failures: list[TrackingFailure]
+    seconds: dict = field(default_factory=dict)
+
+    @property
+    def frames(self) -> int:
+        return len(self.t_ns)
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return Trajectory.from_poses(self.t_ns, self.T_world_body)
+
+    @property
+    def keyframe_trajectory(self) -> Trajectory:
+        rows = np.searchsorted(self.t_ns, [d.t_ns for d in self.keyframes])
+        return Trajectory.from_poses(self.t_ns[rows], self.T_world_body[rows])
+
+    def ms_per_frame(self) -> dict:
+        n = max(self.frames, 1)
+        return {key: 1e3 * value / n for key, value in self.seconds.items()}
+
+
+def _inverse(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+class StereoOdometry:
+    """The frame loop of the module docstring.
+
+    Args:
+        rig: the stereo rig (cam0 = left).
+        selector: any :class:`Selector`; it is reset here.
+        config: :class:`OdometryConfig`.
+        imu: the IMU model, required in stereo-inertial mode.
+        gravity_samples: the first IMU samples, for the gravity direction (stereo-inertial); None uses the
+            samples attached to the first frame within ``gravity_init_s`` before it.
+        front_end: a front end with ``process(frame, T_world_cam) -> FrameObservation``, ``camera``,
+            ``T_cam0_rect`` and ``baseline_m`` (default: a :class:`StereoFrontEnd` of ``rig``).
+
+    Raises:
+        InputError: stereo-inertial mode without an IMU model; a selector needing what the front end
+            does not give (raised by the selector at the first frame, e.g. the geometric one without normals).
+    """
+
+    def __init__(self, rig: StereoRig, selector: Selector, config: OdometryConfig = OdometryConfig(), *,
+                 imu: ImuModel | None = None, gravity_samples: ImuSamples | None = None,
+                 front_end=None, front_end_config: FrontEndConfig = FrontEndConfig()):
+        if config.inertial and imu is None:
+            raise InputError("odometry mode 'stereo-inertial' needs the IMU (imu0 with its sensor.yaml noise "
+                             "densities); this sequence has none")
+        self.config = config
+        self.selector = selector
+        self.front_end = front_end if front_end is not None else StereoFrontEnd(rig, front_end_config)
+        self.camera = self.front_end.camera
+        self.baseline_m = float(self.front_end.baseline_m)
+        self.T_body_cam0 = np.asarray(rig.left.T_body_cam, float)
+        self.T_body_rect = self.T_body_cam0 @ self.front_end.T_cam0_rect
+        self.T_rect_body = _inverse(self.T_body_rect)
+        self.imu_model = imu if config.inertial else None
+        self.gravity_samples = gravity_samples
+        if config.back_end == "local-ba":
+            self.back_end = LocalBundleAdjustment(self.camera, self.baseline_m, self.T_body_rect, config,
+                                                  self.imu_model)
+        else:
+            self.back_end = ClosedFormBackEnd()
+        self.rng = np.random.default_rng(config.seed)
+        self.selector.reset()
+        self._t_ns: list[int] = []
+        self._row: dict[int, int] = {}  # frame index -> row of the per-frame lists
+        self._anchor_of: list[int] = []  # anchor key-frame index of each frame
+        self._relative: list[np.ndarray] = []  # T_anchor_body_frame of each frame
+        self._keyframe_pose: dict[int, np.ndarray] = {}  # T_world_body of each key-frame
+        self._keyframes: dict[int, Decision] = {}
+        self._failures: list[TrackingFailure] = []
+        self._recent: dict[int, _Frame] = {}
+        self._anchor: _Frame | None = None
+        self._imu = ImuSamples.empty()  # samples after the anchor's time
+        self.seconds = {"front_end": 0.0, "selector": 0.0, "back_end": 0.0}
+
+    # ------------------------------------------------------------------------------------------ the loop
+
+    def run(self, frames: Iterable[StereoFrame], progress=None) -> OdometryResult:
+        """Process every frame, flush the selector, return the result; ``progress`` is called once a frame."""
+        for frame in frames:
+            self.process(frame)
+            if progress is not None:
+                progress()
+        return self.finish()
+
+    def process(self, frame: StereoFrame) -> FrameObservation:
+        """One frame through the loop; returns the observation the selector saw (with the estimated pose)."""
+        started = time.perf_counter()
+        first = not self._t_ns
+        if not first and frame.t_ns <= self._t_ns[-1]:
+            raise InputError(f"odometry frame {frame.index}: time {frame.t_ns} ns does not follow the previous "
+                             f"frame's {self._t_ns[-1]} ns")
+        self._imu = _concatenate(self._imu, frame.imu)
+        predicted = self._initial_pose(frame) if first else self._predict(frame.t_ns)
+        self.seconds["back_end"] += time.perf_counter() - started
+
+        started = time.perf_counter()
+        obs = self.front_end.process(frame, predicted[0] @ self.T_body_cam0)
+        self.seconds["front_end"] += time.perf_counter() - started
+
+        started = time.perf_counter()
+        record = _Frame(obs.index, obs.t_ns, np.asarray(obs.point_ids), np.asarray(obs.uv, float),
+                        np.full(obs.num_points, np.nan) if obs.depth_m is None else np.asarray(obs.depth_m, float))
+        self._row[obs.index] = len(self._t_ns)
+        self._t_ns.append(int(obs.t_ns))
+        self._recent[obs.index] = record
+        for old in [i for i in self._recent if i < obs.index - self.selector.latency - 1]:
+            del self._recent[old]
+        if first:
+            self._anchor_of.append(obs.index)
+            self._relative.append(np.eye(4))
+            self._insert_keyframe(record, predicted[0])
+        else:
+            self._track(record, *predicted)
+        T_world_body = self._world_pose(len(self._t_ns) - 1)
+        obs = dataclasses.replace(obs, T_world_cam=T_world_body @ self.T_body_rect)
+        self.seconds["back_end"] += time.perf_counter() - started
+
+        started = time.perf_counter()
+        decisions = self.selector.process(obs)
+        self.seconds["selector"] += time.perf_counter() - started
+        self._apply(decisions)
+        return obs
+
+    def finish(self) -> OdometryResult:
+        """Flush the selector (its last decisions still refine the key-frames) and collect every pose."""
+        started = time.perf_counter()
+        decisions = self.selector.flush()
+        self.seconds["selector"] += time.perf_counter() - started
+        self._apply(decisions)
+        poses = np.array([self._world_pose(i) for i in range(len(self._t_ns))]).reshape(-1, 4, 4)
+        keyframes = [self._keyframes[i] for i in sorted(self._keyframes)]
+        return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
+                              dict(self.seconds))
+
+    # ------------------------------------------------------------------------------------------ poses
+
+    def _world_pose(self, row: int) -> np.ndarray:
+        return self._keyframe_pose[self._anchor_of[row]] @ self._relative[row]
+
+    def _initial_pose(self, frame: StereoFrame) -> tuple[np.ndarray, str]:
+        T = np.eye(4)
+        if self.imu_model is not None:
+            samples = self.gravity_samples
+            if samples is None or len(samples) == 0:
+                samples = frame.imu.between(frame.t_ns - int(self.config.gravity_init_s * 1e9), frame.t_ns)
+            if len(samples) == 0:
+                raise InputError(f"odometry frame {frame.index}: no IMU sample to initialise gravity")
+            T[:3, :3] = gravity_aligned_rotation(samples.accel_m_s2, self.imu_model.T_body_imu[:3, :3])
+        return T, "initial"
+
+    def _predict(self, t_ns: int) -> tuple[np.ndarray, str]:
+        """The pose guess of a new frame: IMU propagation when available, else constant velocity."""
+        if self.imu_model is not None:  # stereo-inertial: the back end is a LocalBundleAdjustment
+            T = self.back_end.predict(self._imu, t_ns)
+            if T is not None:
+                return T, "imu"
+        last = self._world_pose(len(self._t_ns) - 1)
+        if len(self._t_ns) < 2:
+            return last, "constant-velocity"
+        before = self._world_pose(len(self._t_ns) - 2)
+        return last @ (_inverse(before) @ last), "constant-velocity"
+
+    # ------------------------------------------------------------------------------------------ tracking
+
+    def _points(self, record: _Frame) -> tuple[np.ndarray, np.ndarray]:
+        """Ids and rectified-camera 3D points of the record's stereo points within the depth range."""
+        z = record.depth_m
+        ok = np.isfinite(z) & (z >= self.config.min_depth_m) & (z <= self.config.max_depth_m)
+        c = self.camera
+        uv, z = record.uv[ok], z[ok]
+        xyz = np.column_stack([(uv[:, 0] - c.cx) * z / c.fx, (uv[:, 1] - c.cy) * z / c.fy, z])
+        return record.ids[ok], xyz
+
+    def _track(self, record: _Frame, predicted: np.ndarray, how: str) -> None:
+        """Pose of a new frame relative to the anchor (PnP); on failure the prediction and a recovery anchor."""
+        cfg, anchor = self.config, self._anchor
+        ids, xyz = self._points(anchor)
+        _, rows_anchor, rows_frame = np.intersect1d(ids, record.ids, assume_unique=True, return_indices=True)
+        detail = None
+        if len(rows_anchor) < cfg.min_track_matches:
+            detail = (f"{len(rows_anchor)} points of key-frame {anchor.index} with depth tracked "
+                      f"(need {cfg.min_track_matches})")
+        else:
+            pnp = pnp_pose(xyz[rows_anchor], record.uv[rows_frame], self.camera.K, cfg.pnp_reprojection_px,
+                           cfg.pnp_iterations, cfg.ransac_confidence, cfg.min_track_inliers)
+            if pnp is None:
+                detail = (f"PnP against key-frame {anchor.index} found fewer than {cfg.min_track_inliers} "
+                          f"inliers among {len(rows_anchor)} matches")
+        if detail is None:
+            T_anchor_frame = self.T_body_rect @ _inverse(pnp.T_cam_ref) @ self.T_rect_body
+            self._anchor_of.append(anchor.index)
+            self._relative.append(T_anchor_frame)
+            return
+        self._failures.append(TrackingFailure(record.index, record.t_ns, "track", detail, how))
+        self._anchor_of.append(record.index)
+        self._relative.append(np.eye(4))
+        self._keyframes[record.index] = Decision(record.index, record.t_ns, True, RECOVERY)
+        self._insert_keyframe(record, predicted)
+
+    def _keyframe_motion(self, anchor: _Frame, record: _Frame) -> tuple[np.ndarray | None, str]:
+        """``T_anchor_body_k`` from the stereo points of both key-frames, or None and why not."""
+        cfg, c = self.config, self.camera
+        ids_a, xyz_a = self._points(anchor)
+        ids_k, xyz_k = self._points(record)
+        _, rows_a, rows_k = np.intersect1d(ids_a, ids_k, assume_unique=True, return_indices=True)
+        if len(rows_a) < cfg.min_keyframe_matches:
+            return None, (f"{len(rows_a)} stereo points shared with key-frame {anchor.index} "
+                          f"(need {cfg.min_keyframe_matches})")
+        xyz_a, xyz_k = xyz_a[rows_a], xyz_k[rows_k]
+        normalise = lambda p: np.column_stack([p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]])
+        inliers = essential_inliers(normalise(xyz_a), normalise(xyz_k), cfg.essential_threshold_px / c.fx,
+                                    cfg.ransac_confidence)
+        if inliers.sum() < cfg.min_keyframe_inliers:  # no usable epipolar model: let the rigid RANSAC decide
+            inliers = np.ones(len(xyz_a), bool)
+        xyz_a, xyz_k = xyz_a[inliers], xyz_k[inliers]
+        sigma_px = cfg.disparity_sigma_px / (c.fx * self.baseline_m)
+        sigma = np.hypot(xyz_a[:, 2] ** 2, xyz_k[:, 2] ** 2) * sigma_px
+        tolerance = np.maximum(cfg.rigid_min_tolerance_m, cfg.rigid_sigmas * sigma)
+        motion = rigid_motion_ransac(xyz_k, xyz_a, tolerance, self.rng, cfg.rigid_iterations,
+                                     cfg.ransac_confidence, cfg.min_keyframe_inliers)
+        if motion is None:
+            return None, (f"rigid motion from key-frame {anchor.index}: fewer than {cfg.min_keyframe_inliers} "
+                          f"inliers among {len(xyz_a)} points")
+        return self.T_body_rect @ motion.matrix @ self.T_rect_body, ""
+
+    # ------------------------------------------------------------------------------------------ key-frames
+
+    def _apply(self, decisions: list[Decision]) -> None:
+        started = time.perf_counter()
+        for decision in decisions:
+            if decision.is_keyframe:
+                self._on_keyframe(decision)
+        self.seconds["back_end"] += time.perf_counter() - started
+
+    def _on_keyframe(self, decision: Decision) -> None:
+        k = decision.frame_index
+        known = self._keyframes.get(k)
+        self._keyframes[k] = decision if known is None or known.reason == RECOVERY else known
+        if k <= self._anchor.index:
+            return  # the anchor itself (the first frame), or a frame before a recovery key-frame
+        record = self._recent.get(k)
+        if record is None:
+            raise RuntimeError(f"selector {self.selector.name} decided frame {k} later than its declared latency "
+                               f"{self.selector.latency}")
+        row_k = self._row[k]
+        T_anchor_k_tracked = self._relative[row_k]
+        T_anchor_k, detail = self._keyframe_motion(self._anchor, record)
+        if T_anchor_k is None:
+            self._failures.append(TrackingFailure(k, record.t_ns, "keyframe", detail, "tracked-pose"))
+            T_anchor_k = T_anchor_k_tracked
+        guess = self._keyframe_pose[self._anchor.index] @ T_anchor_k
+        # Frames after k, tracked against the old anchor, follow k from now on.
+        for row in range(row_k + 1, len(self._t_ns)):
+            if self._anchor_of[row] == self._anchor.index:
+                self._relative[row] = _inverse(T_anchor_k_tracked) @ self._relative[row]
+                self._anchor_of[row] = k
+        self._anchor_of[row_k], self._relative[row_k] = k, np.eye(4)
+        self._insert_keyframe(record, guess)
+
+    def _insert_keyframe(self, record: _Frame, T_world_body: np.ndarray) -> None:
+        """Make ``record`` the anchor and hand it to the back end."""
+        previous_t = self._anchor.t_ns if self._anchor is not None else record.t_ns - 1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            disparity = self.camera.fx * self.baseline_m / record.depth_m
+        keyframe = KeyframeData(record.index, record.t_ns, np.array(T_world_body, float), record.ids, record.uv,
+                                disparity, imu=self._imu.between(previous_t, record.t_ns))
+        self._keyframe_pose[record.index] = keyframe.T_world_body
+        for index, T in self.back_end.add_keyframe(keyframe).items():
+            self._keyframe_pose[index] = T
+        self._anchor = record
+        self._imu = self._imu.between(record.t_ns, np.iinfo(np.int64).max)
+
+
+def _concatenate(a: ImuSamples, b: ImuSamples) -> ImuSamples:
+    if len(b) == 0:
+        return a
+    if len(a) == 0:
+        return b
+    return ImuSamples(np.concatenate([a.t_ns, b.t_ns]), np.concatenate([a.gyro_rad_s, b.gyro_rad_s]),
+                      np.concatenate([a.accel_m_s2, b.accel_m_s2]))

@@ -13,7 +13,7 @@ points per frame, built without rendering images by :func:`training.datamodule.s
   points themselves (stereo matching, triangulation) are not counted, so the teacher's cost is a lower bound.
 
 Without ``--policy`` a seeded, untrained network of the default size is exported (its latency is that of any
-trained one). The machine is shared: compare the ratios, not the absolute times.
+trained one). The torch step is timed when a ``policy.pt`` lies beside the ``.onnx``. The machine is shared: compare the ratios, not the absolute times.
 
 Run: ``.venv/bin/python benchmarks/bench_policy_latency.py [--policy FILE.onnx] [--frames 200] [--steps 1000]
 [--json]``
@@ -108,7 +108,8 @@ def main(argv: list[str] | None = None) -> dict:
         session = onnx_policy.session
         feeds = {"features": features[:1], "state": state[None]}
         session_ms = step_median_ms(lambda x, s: (None, session.run(None, feeds)), features, state, args.steps)
-        torch_policy = TorchPolicy.load(Path(folder) / "policy.pt") if not args.policy else None
+        policy_file = policy_path.with_name("policy.pt")  # the training run's policy file beside the .onnx
+        torch_policy = TorchPolicy.load(policy_file) if policy_file.is_file() else None
         torch_ms = step_median_ms(torch_policy.step, features, state, args.steps) if torch_policy else float("nan")
 
     teacher = GeometricSelector()

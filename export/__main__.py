@@ -18,7 +18,9 @@ def export_command(checkpoint: str | Path, out_path: str | Path, threshold: floa
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m export", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m export", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                                     description="Export a trained policy to ONNX (with its feature contract in the "
+                                                 "metadata) and check onnxruntime against torch.")
     parser.add_argument("checkpoint", help="policy.pt or checkpoints/last.ckpt of a training run")
     parser.add_argument("--out", required=True, help="the .onnx file to write")
     parser.add_argument("--threshold", type=float, default=0.5, help="decision threshold of the parity check")

@@ -153,9 +153,14 @@ def _export_graph(policy: torch.nn.Module, example: tuple, path: Path, dynamo: b
 
 
 def _write_metadata(path: Path, metadata: dict[str, str]) -> None:
+    """Set the model's metadata to ``metadata``; drop the exporter's per-node notes (source stack traces with
+    local paths, which also double the file size)."""
     import onnx
 
     model = onnx.load(str(path))
+    for node in model.graph.node:
+        del node.metadata_props[:]
+        node.doc_string = ""
     del model.metadata_props[:]
     for key, value in metadata.items():
         entry = model.metadata_props.add()

@@ -14,7 +14,8 @@ import torch
 from keyshot_torch.config import load_config
 from keyshot_torch.policy.features import FEATURE_NAMES
 from keyshot_torch.policy.model import KeyframePolicyNet
-from keyshot_torch.policy.runtime import OnnxPolicy, TorchPolicy, read_bundle
+from keyshot_torch.errors import InputError
+from keyshot_torch.policy.runtime import OnnxPolicy, PolicyBundle, TorchPolicy, read_bundle, save_bundle
 from keyshot_torch.selectors import run_selector
 from keyshot_torch.selectors.geometric import GeometricConfig
 from keyshot_torch.selectors.learned import LearnedConfig, LearnedSelector
@@ -161,7 +162,7 @@ trainer: {{max_epochs: 3, log_every_n_steps: 1}}
 
     from export.onnx import export_policy
 
-    onnx_path = export_policy(out / "policy.pt", tmp_path / "policy.onnx", dynamo=False)
+    onnx_path = export_policy(out / "policy.pt", tmp_path / "policy.onnx")  # the default (dynamo) exporter
     onnx_policy = OnnxPolicy(onnx_path)
     assert onnx_policy.config_hash == metrics["config_hash"] and onnx_policy.state_size == 32
 
@@ -186,5 +187,23 @@ def test_config_overrides_and_unknown_keys(tmp_path):
     assert config.dagger.rounds == 0 and config.teacher.imu is False
     bad = tmp_path / "bad.yaml"
     bad.write_text("dagger: {roundz: 2}\n")
-    with pytest.raises(Exception, match="roundz"):
+    with pytest.raises(InputError, match="roundz"):
         load_train_config(bad)
+
+
+def test_export_rejects_bad_input(tmp_path):
+    from export.onnx import export_policy
+
+    with pytest.raises(InputError, match="not found"):
+        export_policy(tmp_path / "none.pt", tmp_path / "policy.onnx")
+    model = KeyframePolicyNet()
+    bundle = PolicyBundle.from_model(model, np.zeros(len(FEATURE_NAMES)), np.ones(len(FEATURE_NAMES)), "x")
+    save_bundle(bundle, tmp_path / "policy.pt")
+    with pytest.raises(InputError, match=r"\.onnx"):
+        export_policy(tmp_path / "policy.pt", tmp_path / "policy.bin")
+    data = bundle.to_dict()
+    data["feature_names"] = ["only_one"]
+    torch.save(data, tmp_path / "old.pt")
+    with pytest.raises(InputError, match="other features"):
+        export_policy(tmp_path / "old.pt", tmp_path / "policy.onnx")
+    assert not list(tmp_path.glob("*.onnx"))

@@ -262,7 +262,9 @@ def _parse_overrides(items: list[str]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m training", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                                     description="Train the learned key-frame policy (Lightning, on CPU) against the "
+                                                 "geometric teacher, with DAgger; score it on held-out sequences.")
     parser.add_argument("--config", default="configs/train/policy.yaml", help="training config (YAML)")
     parser.add_argument("--out", required=True, help="output folder (replaced if it exists)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -13,7 +13,8 @@ points per frame, built without rendering images by :func:`training.datamodule.s
   points themselves (stereo matching, triangulation) are not counted, so the teacher's cost is a lower bound.
 
 Without ``--policy`` a seeded, untrained network of the default size is exported (its latency is that of any
-trained one). The torch step is timed when a ``policy.pt`` lies beside the ``.onnx``. The machine is shared: compare the ratios, not the absolute times.
+trained one). The torch step is timed when a ``policy.pt`` lies beside the ``.onnx``. The machine is shared:
+compare the ratios, not the absolute times.
 
 Run: ``.venv/bin/python benchmarks/bench_policy_latency.py [--policy FILE.onnx] [--frames 200] [--steps 1000]
 [--json]``

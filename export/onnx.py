@@ -125,7 +125,8 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
         _export_graph(policy, example, staging, dynamo)
         _write_metadata(staging, {
             META_FEATURE_NAMES: json.dumps(list(bundle.feature_names)), META_VERSION: str(bundle.version),
-            META_MEAN: json.dumps([float(v) for v in bundle.mean]), META_STD: json.dumps([float(v) for v in bundle.std]),
+            META_MEAN: json.dumps([float(v) for v in bundle.mean]),
+            META_STD: json.dumps([float(v) for v in bundle.std]),
             META_CONFIG_HASH: bundle.config_hash, META_STATE_SIZE: str(bundle.hidden_size)})
         recorded = features if features is not None else _recorded_features(checkpoint, bundle.mean, bundle.std)
         report = check_parity(TorchPolicy(policy), OnnxPolicy(staging), recorded, threshold)

@@ -103,6 +103,19 @@ def cmd_reconstruct(args: argparse.Namespace) -> None:
                                        config_path=args.config, progress=not args.quiet, tum_frame=args.tum_frame))
 
 
+def cmd_train(args: argparse.Namespace) -> None:
+    from training.__main__ import train_command
+
+    metrics = train_command(args.config, args.out, progress=not args.quiet)
+    _print_summary({k: v for k, v in metrics.items() if isinstance(v, (int, float, str))})
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    from export.__main__ import export_command
+
+    print(export_command(args.checkpoint, args.out, threshold=args.threshold))
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     from .demo import run_demo
 
@@ -209,6 +222,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which frame the --poses file describes")
     p.add_argument("--ground-truth", action="store_true", help="use the sequence's ground-truth poses")
     p.add_argument("--config", type=Path, default=None, help="YAML of ReconstructionConfig")
+
+    p = add("train", cmd_train, "Train the learned key-frame policy (Lightning, CPU by default) with the "
+            "geometric selector as teacher; writes a checkpoint, a CSV log and learning curves.")
+    p.add_argument("--config", type=Path, default=Path("configs/train/policy.yaml"), help="training YAML")
+    p.add_argument("--out", type=Path, required=True, help="run folder (replaced if it exists)")
+
+    p = add("export", cmd_export, "Export a trained policy to ONNX with its metadata and check onnxruntime "
+            "against torch.")
+    p.add_argument("checkpoint", type=Path, metavar="CHECKPOINT", help="the training run's checkpoint")
+    p.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
+    p.add_argument("--threshold", type=float, default=0.5, help="key-frame probability threshold")
 
     p = add("demo", cmd_demo, "Run the whole mission on an embedded default and write an index of results.")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")

@@ -248,4 +248,4 @@ def test_synthetic_mh01_flight_is_tracked_with_small_ate(mh01_flight, selector):
     assert len(result.keyframes) >= 2
     errors = ate(mh01_flight.groundtruth, result.trajectory, "se3")
     assert errors.count == SYNTH_FRAMES
-    assert errors.rmse < 0.03  # measured: about 0.004-0.007 m (geometric 2 key-frames, orbslam3 5)
+    assert errors.rmse < 0.02  # measured: 0.005 m (geometric, 2 key-frames), 0.002 m (orbslam3, 4)

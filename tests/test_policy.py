@@ -282,7 +282,8 @@ def tiny_onnx(path, metadata: dict[str, str]) -> None:
 
     graph = helper.make_graph(
         [helper.make_node("ReduceMean", ["features"], ["mean"], axes=[1], keepdims=0),
-         helper.make_node("Sigmoid", ["mean"], ["probability"]), helper.make_node("Identity", ["state"], ["state_out"])],
+         helper.make_node("Sigmoid", ["mean"], ["probability"]),
+         helper.make_node("Identity", ["state"], ["state_out"])],
         "tiny", [helper.make_tensor_value_info(INPUT_NAMES[0], TensorProto.FLOAT, ["batch", F]),
                  helper.make_tensor_value_info(INPUT_NAMES[1], TensorProto.FLOAT, ["batch", 4])],
         [helper.make_tensor_value_info(OUTPUT_NAMES[0], TensorProto.FLOAT, ["batch"]),

@@ -182,14 +182,15 @@ class FrameObservation:
         index, t_ns: the frame.
         image_size: ``(width, height)`` in pixels.
         point_ids: ``(K,)`` int64 persistent ids of the tracked map points.
-        uv: ``(K, 2)`` their pixel positions in cam0.
+        uv: ``(K, 2)`` their pixel positions in the observing camera: cam0 for the oracle, the rectified left
+            camera for the stereo front end (``T_world_cam``, ``depth_m`` and ``image`` refer to the same camera).
         positions_xyz: ``(K, 3)`` world positions, or None when the front end has no 3D map.
         normals_xyz: ``(K, 3)`` world surface normals (unit), or None when unknown.
-        depth_m: ``(K,)`` z-depth in cam0 from stereo (NaN where a point has none), or None for mono.
-        T_world_cam: ``(4, 4)`` current cam0 pose when known (estimate or ground truth), else None.
+        depth_m: ``(K,)`` z-depth in that camera from stereo (NaN where a point has none), or None for mono.
+        T_world_cam: ``(4, 4)`` that camera's pose when known (estimate or ground truth), else None.
         imu: IMU samples since the previous frame.
         baseline_m: the stereo baseline (0 for mono), for ORB-SLAM3's close-point rule.
-        image: the cam0 image when a selector needs appearance (gray or RGB uint8), else None.
+        image: that camera's image when a selector needs appearance (gray or RGB uint8), else None.
     """
 
     index: int

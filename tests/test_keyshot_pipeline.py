@@ -1,15 +1,9 @@
 """The streaming key-shot pipeline on synthetic hand-held investigations, bad input, and the selector.
 
-Scoring rule (local helper; the shared scorer lives in evaluation/selection.py). The labels split an item's
-visit into an ``approach`` and an ``orbit`` segment, which look the same to an appearance method, and they
-put each transit's boundaries where the walk starts and ends, while the view turns away from the item (and
-towards the next one) within the transit's first (last) 1.5 s. So the reference boundaries here are the
-appearance changes: for every label boundary where the ``item`` changes (a transit counting as its own
-segment), the frame where the item leaves the view (the first frame at or after the boundary whose
-``item_in_view`` is no longer that item), or, for a boundary into an item, the first frame of the run of
-``item_in_view == item`` that reaches the boundary. Those are matched with a tolerance of 5 frames. The
-label boundaries themselves (item changes) are checked with a tolerance of 10 frames: the turns are centred
-7-8 frames inside the transits.
+Boundaries are scored with evaluation/selection.py: against the ``views`` rule (where the rendered view
+changes from one item to the next) with a tolerance of 5 frames, and against the script's item changes with
+a tolerance of 10 frames (the camera turns away from an item, and towards the next, 5-10 frames inside a
+transit).
 """
 from __future__ import annotations
 
@@ -26,6 +20,7 @@ from keyshot_torch.appearance.pipeline import KeyShotPipeline, run_keyshot, to_w
 from keyshot_torch.appearance.warp import warp_previous
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import InputError, ShapeError
+from keyshot_torch.evaluation.selection import boundary_scores, true_boundaries
 from keyshot_torch.selectors import SELECTORS, make_selector, run_selector
 from keyshot_torch.sources.synthetic import SyntheticSequence
 from keyshot_torch.synth.config import HandheldConfig, ImuConfig, RigConfig, SceneConfig, SynthConfig
@@ -39,45 +34,6 @@ RIG = RigConfig(width=256, height=192, fx=200.0, fy=200.0, cx=127.5, cy=95.5)
 
 
 # ------------------------------------------------------------------------------------------- scoring helpers
-def boundary_f1(predicted, reference, tolerance: int) -> float:
-    """F1 of boundary frames, each reference matched to at most one prediction within ``tolerance``."""
-    pairs = sorted((abs(p - r), p, r) for p in predicted for r in reference if abs(p - r) <= tolerance)
-    used_p, used_r = set(), set()
-    for _, p, r in pairs:
-        if p not in used_p and r not in used_r:
-            used_p.add(p)
-            used_r.add(r)
-    if not predicted and not reference:
-        return 1.0
-    precision = len(used_p) / len(predicted) if predicted else 0.0
-    recall = len(used_r) / len(reference) if reference else 0.0
-    return 2 * precision * recall / (precision + recall) if precision + recall else 0.0
-
-
-def item_change_boundaries(labels: dict) -> list[int]:
-    segments = labels["segments"]
-    return [s["start"] for k, s in enumerate(segments) if k and s["item"] != segments[k - 1]["item"]]
-
-
-def appearance_boundaries(labels: dict) -> list[int]:
-    """The item-change boundaries moved to where the item leaves / enters the view (module docstring)."""
-    segments, in_view = labels["segments"], labels["item_in_view"]
-    out = []
-    for k, segment in enumerate(segments):
-        before = segments[k - 1] if k else None
-        if before is None or segment["item"] == before["item"]:
-            continue
-        frame = segment["start"]
-        if segment["item"] is not None and in_view[frame] == segment["item"]:
-            while frame > before["start"] and in_view[frame - 1] == segment["item"]:
-                frame -= 1
-        elif before["item"] is not None:
-            while frame <= segment["end"] and in_view[frame] == before["item"]:
-                frame += 1
-        out.append(frame)
-    return out
-
-
 def item_stretches(labels: dict) -> list[tuple[int, int]]:
     """Runs of consecutive label segments of one item (approach + orbit; a revisit)."""
     runs: list[list[int]] = []
@@ -151,8 +107,8 @@ def results(worlds, streamed):
 def test_boundaries_are_the_appearance_changes(worlds, results, seed):
     labels, result = worlds[seed].labels, results[seed]
     predicted = [s.start for s in result.segments[1:]]
-    assert boundary_f1(predicted, appearance_boundaries(labels), tolerance=5) >= 0.9
-    assert boundary_f1(predicted, item_change_boundaries(labels), tolerance=10) >= 0.9
+    assert boundary_scores(predicted, true_boundaries(labels, "views"), tolerance=5)[2] >= 0.9
+    assert boundary_scores(predicted, true_boundaries(labels, "items"), tolerance=10)[2] >= 0.9
 
 
 @pytest.mark.parametrize("seed", SEEDS)

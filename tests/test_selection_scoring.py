@@ -12,7 +12,7 @@ from keyshot_torch.appearance.run_io import read_keyshot_run, write_keyshot_run
 from keyshot_torch.commands.score import score_command, score_many_command, score_run
 from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.evaluation.selection import (boundary_scores, keyframe_tolerance_match, load_labels,
-                                                revisit_scores, true_boundaries, uniform_boundaries)
+                                                revisit_scores, rules_of, true_boundaries, uniform_boundaries)
 
 LABELS = {
     "frames": 100, "fps": 10.0,
@@ -91,6 +91,18 @@ def test_true_boundaries_rules():
     assert true_boundaries(LABELS, "items") == [40, 55, 75, 85]
     with pytest.raises(InputError, match="rule"):
         true_boundaries(LABELS, "kinds")
+
+
+def test_views_rule_moves_boundaries_to_the_view_changes():
+    # Item 0 leaves the view 6 frames into the first transit, item 1 appears 4 frames before its orbit, item 1
+    # leaves at once (frame 75) and item 0 appears 3 frames before its revisit.
+    in_view = [0] * 46 + [None] * 5 + [1] * 24 + [None] * 7 + [0] * 18
+    labels = dict(LABELS, item_in_view=in_view)
+    assert true_boundaries(labels, "views") == [46, 51, 75, 82]
+    assert rules_of(labels) == ("views", "items", "segments")
+    assert rules_of(LABELS) == ("items", "segments")
+    with pytest.raises(InputError, match="item_in_view"):
+        true_boundaries(LABELS, "views")
 
 
 def test_load_labels_checks_coverage(tmp_path):

@@ -3,8 +3,10 @@
 Rows: the key-shot method (the run), PySceneDetect's AdaptiveDetector and ContentDetector (default
 parameters, on the run's input), and uniform sampling with the same number of key-frames as the run
 (``K`` equal segments, so ``K - 1`` evenly spaced boundaries) and with the same number of segments.
-Columns: boundary precision / recall / F1 within ``tolerance`` frames for both labelled-boundary rules
-(``segments``: every labelled segment start; ``items``: where the item in focus changes), revisit precision /
+Columns: boundary precision / recall / F1 within ``tolerance`` frames for each labelled-boundary rule of
+:mod:`keyshot_torch.evaluation.selection` (``views``: where the rendered view changes from one item to the
+next, the rule the method is judged by; ``items``: the script's boundaries where the item in focus changes;
+``segments``: every labelled segment start, approach -> orbit included), revisit precision /
 recall (only the key-shot method detects revisits) and the key-frame count (for PySceneDetect, one per scene).
 """
 from __future__ import annotations
@@ -17,9 +19,7 @@ import numpy as np
 from ..appearance.run_io import KeyShotRun, read_keyshot_run
 from ..errors import InputError
 from ..evaluation.selection import (boundaries_of_segments, boundary_scores, load_labels, revisit_scores,
-                                    true_boundaries, uniform_boundaries)
-
-RULES = ("segments", "items")
+                                    rules_of, true_boundaries, uniform_boundaries)
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class ScoreRow:
 
 def _row(method: str, predicted: list[int], labels: dict, tolerance: int, keyframes: int,
          revisits: tuple[float, float] | None = None) -> ScoreRow:
-    scores = {rule: boundary_scores(predicted, true_boundaries(labels, rule), tolerance) for rule in RULES}
+    scores = {rule: boundary_scores(predicted, true_boundaries(labels, rule), tolerance) for rule in rules_of(labels)}
     return ScoreRow(method, scores, revisits, keyframes, len(predicted))
 
 
@@ -74,13 +74,14 @@ def mean_rows(tables: list[list[ScoreRow]]) -> list[ScoreRow]:
     counts differ between sequences are named ``uniform (same key-frames)`` / ``(same segments)``)."""
     if not tables:
         return []
+    rules = [rule for rule in tables[0][0].boundaries if all(rule in t[0].boundaries for t in tables)]
     means = []
     for rows in zip(*tables):
         method = rows[0].method
         if any(r.method != method for r in rows):
             method = "uniform (same key-frames)" if "key-frames" in method else "uniform (same segments)"
         boundaries = {rule: tuple(float(np.mean([r.boundaries[rule][k] for r in rows])) for k in range(3))
-                      for rule in RULES}
+                      for rule in rules}
         revisits = (None if rows[0].revisits is None else
                     tuple(float(np.mean([r.revisits[k] for r in rows])) for k in range(2)))
         means.append(ScoreRow(method, boundaries, revisits, round(float(np.mean([r.keyframes for r in rows]))),
@@ -90,11 +91,12 @@ def mean_rows(tables: list[list[ScoreRow]]) -> list[ScoreRow]:
 
 def format_table(rows: list[ScoreRow], tolerance: int) -> str:
     """The rows as a fixed-width text table."""
-    header = ["method", *(f"{rule} {m}" for rule in RULES for m in ("P", "R", "F1")), "revisit P", "revisit R",
+    rules = list(rows[0].boundaries) if rows else []
+    header = ["method", *(f"{rule} {m}" for rule in rules for m in ("P", "R", "F1")), "revisit P", "revisit R",
               "boundaries", "key-frames"]
     lines = [header]
     for row in rows:
-        cells = [row.method, *(f"{v:.3f}" for rule in RULES for v in row.boundaries[rule])]
+        cells = [row.method, *(f"{v:.3f}" for rule in rules for v in row.boundaries[rule])]
         cells += [f"{v:.3f}" for v in row.revisits] if row.revisits is not None else ["-", "-"]
         cells += [str(row.predicted_boundaries), str(row.keyframes)]
         lines.append(cells)
@@ -106,7 +108,7 @@ def format_table(rows: list[ScoreRow], tolerance: int) -> str:
 
 
 def _footer(labels: dict, baselines: bool) -> str:
-    counts = ", ".join(f"{rule}: {len(true_boundaries(labels, rule))}" for rule in RULES)
+    counts = ", ".join(f"{rule}: {len(true_boundaries(labels, rule))}" for rule in rules_of(labels))
     lines = [f"labelled boundaries: {counts}; labelled revisits: {len(labels.get('revisits', []))}"]
     if baselines:
         from ..evaluation.scenedetect_baseline import describe_detector

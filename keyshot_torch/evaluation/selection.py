@@ -10,7 +10,14 @@ Choices:
   scores 1, 1, 1.
 * Boundaries are segment start frames, frame 0 excluded. ``true_boundaries(rule="segments")`` takes every
   labelled segment start; ``rule="items"`` only those where the item in focus changes (a transit, or any
-  segment without an item, counts as item None): the boundaries an appearance method can see.
+  segment without an item, counts as item None). ``rule="views"`` moves each ``items`` boundary to where the
+  rendered view changes (needs the per-frame ``item_in_view`` of ``keyshot synth``): the script's boundaries
+  are where the walk starts and ends, but the camera turns away from the item (and towards the next one)
+  within the transit's first (last) 1.5 s, so the view leaves the item 5-10 frames after the labelled
+  boundary and reaches the next one as many frames before its boundary. A boundary out of an item moves to
+  the first frame at or after it whose ``item_in_view`` is no longer that item; a boundary into an item moves
+  back to the first frame of the run of ``item_in_view == item`` that reaches it. These are the changes an
+  appearance method can see, and the rule the key-shot scores are quoted with.
 * Revisits: see :func:`revisit_scores`.
 """
 from __future__ import annotations
@@ -25,7 +32,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..errors import FormatError, InputError
 
-BOUNDARY_RULES = ("segments", "items")
+BOUNDARY_RULES = ("views", "items", "segments")
 
 
 @dataclass(frozen=True)
@@ -129,14 +136,36 @@ def _item_in_focus(segment: dict):
     return None if segment.get("kind") == "transit" else segment.get("item")
 
 
-def true_boundaries(labels: dict, rule: Literal["segments", "items"] = "segments") -> list[int]:
+def true_boundaries(labels: dict, rule: Literal["views", "items", "segments"] = "segments") -> list[int]:
     """The labelled boundaries (segment start frames except 0) under ``rule`` (see the module docstring)."""
     if rule not in BOUNDARY_RULES:
         raise InputError(f"rule: expected one of {', '.join(BOUNDARY_RULES)}, got {rule!r}")
     segments = labels["segments"]
     if rule == "segments":
         return [s["start"] for s in segments[1:]]
-    return [s["start"] for prev, s in zip(segments, segments[1:]) if _item_in_focus(prev) != _item_in_focus(s)]
+    pairs = [(prev, s) for prev, s in zip(segments, segments[1:]) if _item_in_focus(prev) != _item_in_focus(s)]
+    if rule == "items":
+        return [s["start"] for _, s in pairs]
+    if "views" not in rules_of(labels):
+        raise InputError("rule 'views' needs the labels' per-frame 'item_in_view' (written by keyshot synth)")
+    return [_view_change(labels["item_in_view"], prev, s) for prev, s in pairs]
+
+
+def rules_of(labels: dict) -> tuple[str, ...]:
+    """The boundary rules ``labels`` supports: ``views`` needs the per-frame ``item_in_view``."""
+    return BOUNDARY_RULES if len(labels.get("item_in_view", ())) == labels["frames"] else BOUNDARY_RULES[1:]
+
+
+def _view_change(item_in_view: Sequence, before: dict, segment: dict) -> int:
+    """The ``views`` rule for the boundary at ``segment["start"]`` (module docstring)."""
+    frame, entering, leaving = segment["start"], _item_in_focus(segment), _item_in_focus(before)
+    if entering is not None and item_in_view[frame] == entering:
+        while frame > before["start"] and item_in_view[frame - 1] == entering:
+            frame -= 1
+    elif leaving is not None:
+        while frame <= segment["end"] and item_in_view[frame] == leaving:
+            frame += 1
+    return frame
 
 
 def boundaries_of_segments(starts: Iterable[int]) -> list[int]:

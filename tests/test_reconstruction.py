@@ -14,6 +14,7 @@ from keyshot_torch.commands.reconstruct import _keyframe_poses, poses_at, recons
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.reconstruction.config import DenseConfig, ReconstructionConfig, SurfaceConfig, VoxelConfig
+from keyshot_torch.reconstruction.evaluate import distance_to_quads
 from keyshot_torch.reconstruction.dense import (PointCloud, compute_disparity, left_right_check, point_map,
                                                 points_from_disparity)
 from keyshot_torch.reconstruction.io import read_mesh_ply, read_points_ply, write_mesh_ply, write_points_ply
@@ -26,23 +27,6 @@ CAMERA = Camera(width=160, height=120, fx=100.0, fy=100.0, cx=79.5, cy=59.5)
 
 
 # ----------------------------------------------------------------------------------------- helpers
-
-def distance_to_quads(points_xyz: np.ndarray, quads) -> np.ndarray:
-    """Shortest distance of each point to any quad (a solid parallelogram). Shape: ``(N, 3)`` -> ``(N,)``."""
-    def to_segment(a, b):
-        t = np.clip((points_xyz - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
-        return np.linalg.norm(points_xyz - (a + t[:, None] * (b - a)), axis=1)
-
-    best = np.full(len(points_xyz), np.inf)
-    for q in quads:
-        basis = np.stack([q.edge_u, q.edge_v])
-        st = (points_xyz - q.origin) @ basis.T @ np.linalg.inv(basis @ basis.T)
-        inside = np.all((st >= 0) & (st <= 1), axis=1)
-        corners = [q.origin, q.origin + q.edge_u, q.origin + q.edge_u + q.edge_v, q.origin + q.edge_v]
-        edge = np.min([to_segment(corners[k], corners[(k + 1) % 4]) for k in range(4)], axis=0)
-        best = np.minimum(best, np.where(inside, np.abs((points_xyz - q.origin) @ q.normal), edge))
-    return best
-
 
 def plane_cloud(n: int, rng: np.random.Generator, z: float = 2.0, color=None) -> PointCloud:
     """Points on the plane ``z`` in a camera frame, facing the camera, random gray levels (or ``color``)."""
@@ -381,6 +365,9 @@ def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
     distance = distance_to_quads(cloud.positions_xyz, scene.quads)
     print(f"median {np.median(distance) * 1e3:.1f} mm, p95 {np.percentile(distance, 95) * 1e3:.1f} mm")
     assert np.median(distance) < 0.03 and np.percentile(distance, 95) < 0.18
+    accuracy = report["accuracy"]
+    assert accuracy["median_mm"] == pytest.approx(np.median(distance) * 1e3)
+    assert accuracy["p95_mm"] == pytest.approx(np.percentile(distance, 95) * 1e3)
 
     # the true surface the key-frames see: their visible landmarks, nearest depth per landmark
     views = [seq.observations(k["frame_index"]) for k in report["keyframes"]]
@@ -395,6 +382,9 @@ def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
     print(f"completeness within 2 cm: {within[0.02]:.3f} of {near.sum()} landmarks up to 3 m, {overall:.3f} up "
           f"to 8 m; within 5 cm {within[0.05]:.3f} up to 3 m")
     assert within[0.02] > 0.7 and within[0.05] > 0.9 and overall > 0.35
+    assert accuracy["completeness_2cm"] == pytest.approx(within[0.02])
+    assert accuracy["completeness_5cm"] == pytest.approx(within[0.05])
+    assert accuracy["surface_samples"] == near.sum()
 
     assert report["keyframes_used"] == summary["keyframes"] == 4 and report["poses"] == "groundtruth"
     assert report["points_merged"] < 0.6 * report["points_without_merging"]
@@ -437,6 +427,28 @@ def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, 
     from_body, _ = _keyframe_poses(seq, keyframes, tmp_path / "gt.tum", False, "body", FAST, T_body_rect)
     from_cam0, _ = _keyframe_poses(seq, keyframes, tmp_path / "cam0.tum", False, "cam0", FAST, T_body_rect)
     assert np.allclose(from_body, from_cam0, atol=1e-9)
+
+
+def test_poses_in_another_frame_are_aligned_before_scoring(world, reconstruction, tmp_path):
+    """Ground truth moved by a rigid motion (as an odometry's own world frame would be) scores the same."""
+    from keyshot_torch.evaluation.trajectory import write_tum
+    from keyshot_torch.geometry import so3_exp
+    from keyshot_torch.sources.euroc import EurocSequence
+    from keyshot_torch.types import Trajectory
+
+    seq = EurocSequence(world)
+    T_other_world = np.eye(4)
+    T_other_world[:3, :3], T_other_world[:3, 3] = so3_exp(np.array([0.1, -0.3, 0.7])), [2.0, -1.0, 0.5]
+    write_tum(tmp_path / "moved.tum", Trajectory.from_poses(seq.groundtruth.t_ns,
+                                                           T_other_world @ seq.groundtruth.poses))
+    reconstruct_command(world, tmp_path / "out", poses_tum=tmp_path / "moved.tum", progress=False, config=FAST)
+    moved = json.loads((tmp_path / "out" / "reconstruction.json").read_text())["accuracy"]
+    truth = json.loads((reconstruction[0] / "reconstruction.json").read_text())["accuracy"]
+    assert moved["keyframe_ate_rmse_m"] < 1e-6 and "aligned" in moved["note"]
+    for key in ("median_mm", "p95_mm", "completeness_2cm"):
+        assert moved[key] == pytest.approx(truth[key], rel=0.02, abs=0.5), key
+    # Poisson's octree follows the axes of the frame it runs in, so the mesh differs a little.
+    assert moved["mesh_median_mm"] == pytest.approx(truth["mesh_median_mm"], rel=0.1)
 
 
 def test_budget_bounds_the_command_cloud(world, tmp_path):

@@ -229,6 +229,7 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
     clock = time.perf_counter()
     cloud, mesh = reconstruct_surface(voxel_map.cloud(), config.surface)
     timings["surface"] = time.perf_counter() - clock
+    accuracy = _synthetic_accuracy(seq, run, cloud, mesh, poses_tum is not None, config, rectifier)
 
     tmp = out_dir.parent / f".{out_dir.name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -253,6 +254,7 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
             "mesh_area_m2": mesh.area_m2,
             "bounds_min_xyz": cloud.positions_xyz.min(0).tolist() if len(cloud) else None,
             "bounds_max_xyz": cloud.positions_xyz.max(0).tolist() if len(cloud) else None,
+            "accuracy": accuracy,
             "timings_s": timings, "keyframes": run["keyframes"], "skipped_keyframes": run["skipped"],
             "config": to_dict(config),
         }
@@ -263,4 +265,30 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
     return {"out": str(out_dir), "poses": pose_source, "keyframes": report["keyframes_used"],
             "skipped": len(run["skipped"]), "points_without_merging": report["points_without_merging"],
             "points_merged": len(voxel_map), "points": len(cloud), "mesh_triangles": len(mesh.triangles),
+            **({f"accuracy_{k}": v for k, v in accuracy.items() if k != "note"} if accuracy else {}),
             "seconds": timings["total"]}
+
+
+def _synthetic_accuracy(seq: EurocSequence, run: dict, cloud, mesh, aligned: bool, config: ReconstructionConfig,
+                        rectifier: StereoRectifier) -> dict | None:
+    """Accuracy and completeness against the true geometry when ``seq`` is a synthetic world (else None);
+    with poses other than the ground truth, after aligning the key-frame positions onto the true ones
+    (see :mod:`keyshot_torch.reconstruction.evaluate`)."""
+    if not (seq.root / "labels.json").is_file() or not (seq.root / "world").is_dir() or not len(cloud):
+        return None
+    from ..reconstruction.evaluate import align_to_truth, surface_scores
+    from ..sources.synthetic import SyntheticSequence
+
+    world = SyntheticSequence(seq.root)
+    used = [(k["frame_index"], k["t_ns"]) for k in run["keyframes"]]
+    points, vertices, extra = cloud.positions_xyz, mesh.vertices_xyz, {}
+    if aligned:
+        true_poses, _ = _keyframe_poses(seq, used, None, True, "body", config, rectifier.rectified.left.T_body_cam)
+        try:
+            R, t, rmse = align_to_truth(run["camera_xyz"], true_poses[:, :3, 3])
+        except InputError as exc:
+            extra = {"note": f"cloud scored as given, not aligned ({exc})"}
+        else:
+            points, vertices = points @ R.T + t, vertices @ R.T + t
+            extra = {"keyframe_ate_rmse_m": rmse, "note": "cloud aligned by the SE(3) fit of the key-frame positions"}
+    return {**surface_scores(points, world, [i for i, _ in used], mesh_vertices_xyz=vertices), **extra}

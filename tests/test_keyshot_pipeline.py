@@ -20,7 +20,7 @@ from keyshot_torch.appearance.pipeline import KeyShotPipeline, run_keyshot, to_w
 from keyshot_torch.appearance.warp import warp_previous
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import InputError, ShapeError
-from keyshot_torch.evaluation.selection import boundary_scores, true_boundaries
+from keyshot_torch.evaluation.selection import boundary_scores, item_stretches, keyshot_coverage, true_boundaries
 from keyshot_torch.selectors import SELECTORS, make_selector, run_selector
 from keyshot_torch.sources.synthetic import SyntheticSequence
 from keyshot_torch.synth.config import HandheldConfig, ImuConfig, RigConfig, SceneConfig, SynthConfig
@@ -34,20 +34,6 @@ RIG = RigConfig(width=256, height=192, fx=200.0, fy=200.0, cx=127.5, cy=95.5)
 
 
 # ------------------------------------------------------------------------------------------- scoring helpers
-def item_stretches(labels: dict) -> list[tuple[int, int]]:
-    """Runs of consecutive label segments of one item (approach + orbit; a revisit)."""
-    runs: list[list[int]] = []
-    previous = None
-    for segment in labels["segments"]:
-        item = segment["item"]
-        if item is not None and item == previous:
-            runs[-1][1] = segment["end"]
-        elif item is not None:
-            runs.append([segment["start"], segment["end"]])
-        previous = item
-    return [tuple(r) for r in runs]
-
-
 def revisit_hits(result, labels: dict) -> tuple[int, int]:
     """``(labelled revisits found, false revisits)``: a closure is right when its frame is in a labelled revisit
     and its matched frame in that item's first_seen range or earlier segments."""
@@ -114,8 +100,9 @@ def test_boundaries_are_the_appearance_changes(worlds, results, seed):
 @pytest.mark.parametrize("seed", SEEDS)
 def test_every_item_stretch_has_a_keyshot(worlds, results, seed):
     keyshots = results[seed].keyshots
-    for start, end in item_stretches(worlds[seed].labels):
+    for start, end, _ in item_stretches(worlds[seed].labels):
         assert any(start <= k <= end for k in keyshots), (start, end, keyshots)
+    assert keyshot_coverage(keyshots, worlds[seed].labels) == (3, 3)
     assert set(keyshots) <= set(results[seed].keyframes)
 
 
@@ -152,7 +139,7 @@ def test_streaming_events_match_the_result_within_the_latency(streamed, results)
     assert [e.segment for e in everything if e.kind == "segment"] == list(result.segments)
     assert [e.loop_closure for e in everything if e.kind == "revisit"] == list(result.loop_closures)
     assert all(processed - e.frame <= pipeline.latency for processed, e in events)
-    assert pipeline.latency == 32 + 15 + 15  # δ + peak window + boundary window (no extra smoothing)
+    assert pipeline.latency == 32 + 15 + 10  # δ + peak window + boundary window (no extra smoothing)
 
 
 def test_same_input_same_result(worlds, results):

@@ -50,6 +50,13 @@ def test_shallow_or_unrisen_minima_and_too_short_segments_are_not_boundaries():
     assert [s.start for s in segment_consistency(c, PARAMS)[0]] == [0]
     c = np.where(np.arange(n) < 60, 0.9, 0.55) - 0.3 * bump(n, 60, 2)  # rises by 0.3 after it: a boundary
     assert [s.start for s in segment_consistency(c, PARAMS)[0]] == [0, 60]
+    # 0.3 deep on the left, 0.2 on the right: a boundary only when the shallower side may be 0.15 deep
+    c = np.where(np.arange(n) < 60, 0.9, 0.8) - 0.2 * bump(n, 60, 2)
+    assert [s.start for s in segment_consistency(c, PARAMS)[0]] == [0]
+    one_sided = SegmentParams(10, 0.25, 0.0, 10, 2.0, None, 0, boundary_depth_both=0.15)
+    assert [s.start for s in segment_consistency(c, one_sided)[0]] == [0, 60]
+    c = np.where(np.arange(n) < 60, 0.9, 0.7) - 0.1 * bump(n, 60, 2)  # 0.1 on the right: still none
+    assert [s.start for s in segment_consistency(c, one_sided)[0]] == [0]
     # two deep dips 6 frames apart (closer than the 10-frame window): one boundary, at the lower one
     c = 0.9 - 0.6 * bump(n, 50, 1.5) - 0.5 * bump(n, 56, 1.5)
     assert [s.start for s in segment_consistency(c, PARAMS)[0]] == [0, 50]
@@ -108,6 +115,8 @@ def test_single_frame_empty_and_bad_values():
         segmenter.push(0.5)
     with pytest.raises(InputError, match="boundary_depth"):
         SegmentParams(10, 0.0, 0.0, 10, 0.0, None, 0)
+    with pytest.raises(InputError, match="boundary_depth_both"):
+        SegmentParams(10, 0.2, 0.0, 10, 0.0, None, 0, boundary_depth_both=0.3)
 
 
 def test_smooth_keeps_constants_and_renormalises_the_ends():

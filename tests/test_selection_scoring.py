@@ -12,7 +12,8 @@ from keyshot_torch.appearance.run_io import read_keyshot_run, write_keyshot_run
 from keyshot_torch.commands.score import score_command, score_many_command, score_run
 from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.evaluation.selection import (boundary_scores, keyframe_tolerance_match, load_labels,
-                                                revisit_scores, rules_of, true_boundaries, uniform_boundaries)
+                                                revisit_scores, rules_of, true_boundaries, uniform_boundaries,
+                                                item_stretches, keyshot_coverage)
 
 LABELS = {
     "frames": 100, "fps": 10.0,
@@ -103,6 +104,12 @@ def test_views_rule_moves_boundaries_to_the_view_changes():
     assert rules_of(LABELS) == ("items", "segments")
     with pytest.raises(InputError, match="item_in_view"):
         true_boundaries(LABELS, "views")
+
+
+def test_item_stretches_and_keyshot_coverage():
+    assert item_stretches(LABELS) == [(0, 39, 0), (55, 74, 1), (85, 99, 0)]
+    assert keyshot_coverage([10, 47, 90], LABELS) == (2, 3)
+    assert keyshot_coverage([], LABELS) == (0, 3)
 
 
 def test_load_labels_checks_coverage(tmp_path):

@@ -40,9 +40,12 @@ class KeyShotConfig:
             boundaries; 0 uses the stack's output as it is (it is already a Gaussian integral).
         boundary_window_s: a boundary is the lowest consistency within ± this; so boundaries (and segments)
             are at least this far apart. It is also the boundary decision's look-ahead.
-        boundary_depth: a boundary's minimum must lie at least this far below the highest consistency of the
-            segment it closes and below the highest consistency within ``boundary_window_s`` after it. In
-            synthetic investigations the turns of a walk dip 0.4-0.7 deep, orbiting an item 0.15-0.3.
+        boundary_depth: a boundary's minimum must lie at least this far below the highest consistency on one
+            side of it (the segment it closes, or the ``boundary_window_s`` after it) ...
+        boundary_depth_both: ... and at least this far below both (None: ``boundary_depth``). In synthetic
+            investigations the turns out of an item and into the next dip 0.3-0.7 below the item's side but
+            only 0.15-0.3 below the walk between them, which is itself inconsistent; orbiting an item dips
+            0.15-0.3 on both sides.
         peak_smoothing_s: Gaussian σ (seconds) of the smoothed consistency whose peaks are key-frames; 0 takes
             the consistency itself (already a Gaussian integral over the stack), which makes every key-shot
             the exact consistency maximum of its segment.
@@ -77,8 +80,9 @@ class KeyShotConfig:
     mask_threshold: float = 0.5
     track_break: float = 0.5
     boundary_smoothing_s: float = 0.0
-    boundary_window_s: float = 1.5
+    boundary_window_s: float = 1.0
     boundary_depth: float = 0.25
+    boundary_depth_both: float | None = 0.2
     peak_smoothing_s: float = 0.0
     peak_window_s: float = 1.5
     max_gap_s: float | None = 5.0
@@ -109,6 +113,8 @@ class KeyShotConfig:
         need(self.boundary_smoothing_s >= 0, "boundary_smoothing_s", "a duration >= 0")
         need(self.boundary_window_s > 0, "boundary_window_s", "a duration > 0")
         need(0 < self.boundary_depth <= 1, "boundary_depth", "a value in (0, 1]")
+        need(self.boundary_depth_both is None or 0 < self.boundary_depth_both <= self.boundary_depth,
+             "boundary_depth_both", "None or a value in (0, boundary_depth]")
         need(self.peak_smoothing_s >= 0, "peak_smoothing_s", "a duration >= 0")
         need(self.peak_window_s > 0, "peak_window_s", "a duration > 0")
         need(self.max_gap_s is None or self.max_gap_s > 0, "max_gap_s", "None or a duration > 0")

@@ -5,10 +5,13 @@ value at a time. Everything is decided with a bounded look-ahead, in frame order
 
 * **Boundaries.** ``y`` is ``c`` smoothed by a Gaussian of σ ``boundary_sigma`` (0: ``y = c``). Frame m starts
   a new segment when ``y[m]`` is the lowest value within ``± boundary_window`` (strictly lower than the
-  frames before it, so the first of equal values wins), lies at least ``boundary_depth`` below both the
-  highest ``y`` of the segment it closes and the highest ``y`` in the ``boundary_window`` frames after it,
-  and both segments it separates are longer than ``boundary_window``. So boundaries are local minima with a
-  two-sided depth (prominence) and segments are at least ``boundary_window + 1`` frames long.
+  frames before it, so the first of equal values wins), and both segments it separates are longer than
+  ``boundary_window``. Its depth is measured on both sides: below the highest ``y`` of the segment it closes
+  and below the highest ``y`` in the ``boundary_window`` frames after it. The deeper side must reach
+  ``boundary_depth`` and the shallower ``boundary_depth_both`` (None: ``boundary_depth`` too). A walk between
+  two items is itself a low, inconsistent stretch, so the turn out of an item (or into the next) is deep on
+  the item's side and shallower on the walk's. So boundaries are local minima with a two-sided depth
+  (prominence) and segments are at least ``boundary_window + 1`` frames long.
 * **Key-frames.** ``z`` is ``c`` smoothed by a Gaussian of σ ``peak_sigma``. Frame d is a key-frame (a peak)
   when ``z[d]`` is the highest within ``± peak_window`` *inside its own segment* (strictly higher than the
   frames before it). The segment's highest ``z`` is therefore always a peak: every segment has a key-frame.
@@ -52,6 +55,7 @@ class SegmentParams:
     peak_sigma: float
     max_gap: int | None
     seed: int
+    boundary_depth_both: float | None = None
 
     def __post_init__(self):
         if self.boundary_window < 1 or self.peak_window < 1:
@@ -59,6 +63,9 @@ class SegmentParams:
                              f"{self.boundary_window} and {self.peak_window}")
         if not 0 < self.boundary_depth <= 1:
             raise InputError(f"SegmentParams.boundary_depth: expected a value in (0, 1], got {self.boundary_depth}")
+        if self.boundary_depth_both is not None and not 0 < self.boundary_depth_both <= self.boundary_depth:
+            raise InputError(f"SegmentParams.boundary_depth_both: expected None or a value in (0, boundary_depth], "
+                             f"got {self.boundary_depth_both}")
         if self.boundary_sigma < 0 or self.peak_sigma < 0:
             raise InputError("SegmentParams: smoothing sigmas must be >= 0")
         if self.max_gap is not None and self.max_gap < 1:
@@ -176,13 +183,15 @@ class StreamingSegmenter:
     def _decide_boundaries(self) -> None:
         y = self._y.out
         window, depth = self.params.boundary_window, self.params.boundary_depth
+        both = depth if self.params.boundary_depth_both is None else self.params.boundary_depth_both
         while self._next_m + window < len(y):
             m = self._next_m
             self._segment_max = max(self._segment_max, y[m - 1])  # over the segment's frames before m
             before = y[max(0, m - window):m]
             after = y[m + 1:m + window + 1]
+            sides = sorted((self._segment_max - y[m], max(after) - y[m])) if after else (0.0, 0.0)
             if (m - self.boundaries[-1] > window and y[m] < min(before) and y[m] <= min(after)
-                    and self._segment_max - y[m] >= depth and max(after) - y[m] >= depth):
+                    and sides[1] >= depth and sides[0] >= both):
                 self.boundaries.append(m)
                 self._segment_max = -math.inf
             self._next_m += 1

@@ -18,8 +18,8 @@ import numpy as np
 
 from ..appearance.run_io import KeyShotRun, read_keyshot_run
 from ..errors import InputError
-from ..evaluation.selection import (boundaries_of_segments, boundary_scores, load_labels, revisit_scores,
-                                    rules_of, true_boundaries, uniform_boundaries)
+from ..evaluation.selection import (boundaries_of_segments, boundary_scores, keyshot_coverage, load_labels,
+                                    revisit_scores, rules_of, true_boundaries, uniform_boundaries)
 
 
 @dataclass(frozen=True)
@@ -107,9 +107,12 @@ def format_table(rows: list[ScoreRow], tolerance: int) -> str:
     return "\n".join(text) + f"\n(boundary tolerance {tolerance} frames, one-to-one matching)\n"
 
 
-def _footer(labels: dict, baselines: bool) -> str:
+def _footer(labels: dict, baselines: bool, run: KeyShotRun | None = None) -> str:
     counts = ", ".join(f"{rule}: {len(true_boundaries(labels, rule))}" for rule in rules_of(labels))
     lines = [f"labelled boundaries: {counts}; labelled revisits: {len(labels.get('revisits', []))}"]
+    if run is not None:
+        covered, stretches = keyshot_coverage(run.result.keyshots, labels)
+        lines.append(f"item stretches with a key-shot of ours: {covered} of {stretches}")
     if baselines:
         from ..evaluation.scenedetect_baseline import describe_detector
 
@@ -122,7 +125,7 @@ def score_command(run_dir: str | Path, labels_path: str | Path, tolerance: int =
     run = read_keyshot_run(run_dir)
     labels = load_labels(labels_path)
     rows = score_run(run, labels, tolerance, baselines)
-    return f"{run_dir}\n" + format_table(rows, tolerance) + _footer(labels, baselines)
+    return f"{run_dir}\n" + format_table(rows, tolerance) + _footer(labels, baselines, run)
 
 
 def score_many_command(pairs: list[tuple[str | Path, str | Path]], tolerance: int = 5,
@@ -131,9 +134,12 @@ def score_many_command(pairs: list[tuple[str | Path, str | Path]], tolerance: in
     parts, tables = [], []
     for run_dir, labels_path in pairs:
         labels = load_labels(labels_path)
-        rows = score_run(read_keyshot_run(run_dir), labels, tolerance, baselines)
+        run = read_keyshot_run(run_dir)
+        rows = score_run(run, labels, tolerance, baselines)
         tables.append(rows)
-        parts.append(f"{run_dir}\n" + format_table(rows, tolerance))
+        covered, stretches = keyshot_coverage(run.result.keyshots, labels)
+        parts.append(f"{run_dir}\n" + format_table(rows, tolerance)
+                     + f"item stretches with a key-shot of ours: {covered} of {stretches}\n")
     if len(tables) > 1:
         parts.append(f"mean over {len(tables)} sequences\n" + format_table(mean_rows(tables), tolerance))
     return "\n".join(parts)

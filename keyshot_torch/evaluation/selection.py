@@ -168,6 +168,29 @@ def _view_change(item_in_view: Sequence, before: dict, segment: dict) -> int:
     return frame
 
 
+def item_stretches(labels: dict) -> list[tuple[int, int, int]]:
+    """``(start, end, item)`` of every run of consecutive labelled segments of one item (approach + orbit; a
+    revisit), transits excluded."""
+    runs: list[list[int]] = []
+    previous = None
+    for segment in labels["segments"]:
+        item = _item_in_focus(segment)
+        if item is not None and item == previous:
+            runs[-1][1] = segment["end"]
+        elif item is not None:
+            runs.append([segment["start"], segment["end"], item])
+        previous = item
+    return [tuple(r) for r in runs]
+
+
+def keyshot_coverage(keyshots: Iterable[int], labels: dict) -> tuple[int, int]:
+    """``(item stretches with a key-shot inside, item stretches)``."""
+    keyshots = sorted(int(k) for k in keyshots)
+    stretches = item_stretches(labels)
+    covered = sum(any(start <= k <= end for k in keyshots) for start, end, _ in stretches)
+    return covered, len(stretches)
+
+
 def boundaries_of_segments(starts: Iterable[int]) -> list[int]:
     """Segment start frames without frame 0."""
     return sorted(int(s) for s in starts if int(s) != 0)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -116,6 +117,21 @@ def cmd_export(args: argparse.Namespace) -> None:
     print(export_command(args.checkpoint, args.out, threshold=args.threshold))
 
 
+def cmd_capture(args: argparse.Namespace) -> None:
+    from .commands.capture import capture_command
+
+    summary = capture_command(args.source, args.policy, analytic=args.analytic, realtime=args.realtime,
+                              out=args.out, progress=not args.quiet, max_frames=args.frames)
+    _print_summary(summary, file=sys.stderr)
+
+
+def cmd_ablate(args: argparse.Namespace) -> None:
+    from .commands.ablate import ablate_command
+
+    _print_summary(ablate_command(args.config, args.out, backend=args.backend, workers=args.workers,
+                                  ray_address=args.ray_address, progress=not args.quiet))
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     from .demo import run_demo
 
@@ -123,14 +139,14 @@ def cmd_demo(args: argparse.Namespace) -> None:
     print(f"demo written: {index}")
 
 
-def _print_summary(summary: dict) -> None:
+def _print_summary(summary: dict, file=None) -> None:
     width = max(len(k) for k in summary)
     for key, value in summary.items():
         if isinstance(value, float):
             value = f"{value:.6g}"
         elif isinstance(value, (list, tuple)):
             value = " x ".join(map(str, value)) if all(isinstance(v, int) for v in value) else ", ".join(map(str, value))
-        print(f"{key:<{width}}  {value}")
+        print(f"{key:<{width}}  {value}", file=file)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -234,6 +250,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
     p.add_argument("--threshold", type=float, default=0.5, help="key-frame probability threshold")
 
+    p = add("capture", cmd_capture, "Replay a video, image folder or EuRoC folder as a live capture: the key-shot "
+            "pipeline, the learned policy (onnxruntime) and an analytic selector side by side; prints events as "
+            "JSON lines on stdout and latency statistics on stderr.")
+    p.add_argument("source", type=Path, metavar="SOURCE", help="video file, image folder or EuRoC folder")
+    p.add_argument("--policy", type=Path, required=True, help="the exported policy (.onnx from `keyshot export`)")
+    p.add_argument("--analytic", default=None,
+                   help="analytic selector beside the policy (default: chosen by the source, see the docs)")
+    p.add_argument("--realtime", action="store_true", help="pace the replay at the source's frame rate")
+    p.add_argument("--frames", type=int, default=None, help="stop after N frames")
+    p.add_argument("--out", type=Path, default=None, help="also write the events to this .jsonl file")
+
+    p = add("ablate", cmd_ablate, "Run an ablation grid (selectors x variants x sequences x seeds) through the "
+            "odometry or the key-shot scoring; resumable; writes results.csv, results.md and plots.")
+    p.add_argument("--config", type=Path, required=True, help="ablation YAML (see configs/ablation/)")
+    p.add_argument("--out", type=Path, required=True, help="run folder; finished cells in it are not recomputed")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local worker processes, or Ray (the optional 'ray' extra)")
+    p.add_argument("--workers", type=int, default=None, help="parallel workers (default: min(2, CPU count))")
+    p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)")
+
     p = add("demo", cmd_demo, "Run the whole mission on an embedded default and write an index of results.")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")
     return parser
@@ -247,6 +283,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyshotError as exc:
         print(f"keyshot {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # the reader of stdout went away (e.g. `| head`): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except (OSError, MemoryError) as exc:
         print(f"keyshot {args.command}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -1,0 +1,303 @@
+"""The ablation runner: a grid of cells (variant x sequence x seed [x mode]) run on a backend, resumable.
+
+Run folder ``DIR``:
+
+* ``cache/``: the synthetic worlds, generated on demand (one per sequence, seed and frame limit; the folder
+  name carries a hash of the exact SynthConfig) and reused by later runs;
+* ``cells/<cell>.json``: one finished cell's row, written atomically (temporary name, then rename) as soon as
+  the cell finishes. A rerun skips the cells whose file holds ``status: ok`` for the same definition (the row's
+  ``definition`` hash: variant, parameters, sequence, seed, mode, frames, odometry settings); failed cells and
+  cells whose definition changed run again;
+* ``runs/<cell>/``: a slam cell's odometry outputs (``trajectory.tum``, ``keyframes.tum``, ``keyframes.csv``,
+  ``metrics.json``), which the plots read back;
+* ``results.csv``, ``results.md`` and the plots (:mod:`.ablation_report`), rewritten at the end of every run.
+
+Per cell, slam: :func:`~keyshot_torch.commands.odometry.run_odometry` and
+:func:`~keyshot_torch.commands.odometry.odometry_metrics` over the first ``frames`` frames, with the cell's seed
+as the odometry seed; keyshot: :func:`~keyshot_torch.appearance.pipeline.run_keyshot` at the sequence's frame
+rate, scored against its ``labels.json`` (boundary P/R/F1 by both rules of :mod:`.selection`, revisits). The seed
+of a synthetic sequence is the world's seed. A cell that raises is recorded with ``status: error`` and its
+message; the rest of the grid goes on.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..errors import InputError
+from .ablation_backends import Done, check_backend, run_tasks
+from .ablation_config import AblationConfig, Cell, expand_cells, synth_config_dict
+from .ablation_report import KEYSHOT_RULES, keyshot_markdown, results_csv_text, slam_markdown, write_plots
+
+CELLS_DIR = "cells"
+CACHE_DIR = "cache"
+RUNS_DIR = "runs"
+RESULTS_CSV = "results.csv"
+RESULTS_MD = "results.md"
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` under a temporary name in the same folder, then rename it into place."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _digest(data) -> str:
+    return hashlib.sha1(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+# ------------------------------------------------------------------------------------------------- tasks
+
+@dataclass(frozen=True)
+class WorldTask:
+    """Generate one synthetic world into ``out`` unless it is there already."""
+
+    synth: dict
+    config_path: str
+    out: str
+
+
+@dataclass(frozen=True)
+class CellTask:
+    """Everything a worker needs to run one cell (plain, picklable values; paths absolute)."""
+
+    cell: str
+    kind: str
+    selector: str
+    params: dict
+    sequence_path: str
+    seed: int
+    mode: str | None
+    frames: int | None
+    odometry: dict
+    tolerance: int
+    run_dir: str
+
+
+def world_folder(out_dir: Path, cell: Cell, frames: int | None) -> Path:
+    """Where the world of a synthetic cell's sequence and seed lives in the cache."""
+    synth = synth_config_dict(cell.sequence, cell.seed, frames)
+    return out_dir / CACHE_DIR / f"{cell.sequence.name}__seed{cell.seed}__{_digest(synth)}"
+
+
+def generate_world_task(task: WorldTask) -> str:
+    """Worker: generate the world (atomically, by :func:`generate_world`) when the cache lacks it."""
+    from ..config import from_dict
+    from ..synth.config import SynthConfig
+    from ..synth.generate import generate_world
+
+    out = Path(task.out)
+    if not (out / "summary.json").is_file():
+        config = from_dict(SynthConfig, task.synth, where=task.config_path)
+        generate_world(config, out, config_path=task.config_path, overwrite=True, progress=False)
+    return str(out)
+
+
+def run_cell_task(task: CellTask) -> dict:
+    """Worker: run one cell; returns its measurements (the row's kind-specific columns)."""
+    return _slam_cell(task) if task.kind == "slam" else _keyshot_cell(task)
+
+
+def _slam_cell(task: CellTask) -> dict:
+    from ..commands.odometry import odometry_metrics, run_odometry, write_odometry
+    from ..config import from_dict
+    from ..odometry import OdometryConfig
+    from ..sources.euroc import EurocSequence
+
+    sequence = EurocSequence(task.sequence_path)
+    config = from_dict(OdometryConfig, {**task.odometry, "mode": task.mode, "seed": task.seed},
+                       where=f"{task.cell}: odometry")
+    started = time.perf_counter()
+    result, params = run_odometry(sequence, task.selector, task.params, config, progress=False, stop=task.frames)
+    wall_s = time.perf_counter() - started
+    metrics, _ = odometry_metrics(sequence, result)
+    metrics.update(selector=task.selector, selector_params=params, mode=task.mode, sequence=task.sequence_path)
+    write_odometry(result, metrics, None, task.run_dir)
+    ms = result.ms_per_frame()
+    ate, ate_kf = metrics["ate"] or {}, metrics["ate_keyframes"] or {}
+    return {"frames": result.frames, "keyframes": len(result.keyframes), "wall_s": wall_s,
+            "tracking_failures": len(result.failures), "ate_rmse_m": ate.get("rmse"), "ate_mean_m": ate.get("mean"),
+            "ate_median_m": ate.get("median"), "ate_max_m": ate.get("max"), "ate_keyframes_rmse_m": ate_kf.get("rmse"),
+            **{f"{stage}_ms_per_frame": ms.get(stage) for stage in ("front_end", "selector", "back_end")},
+            "total_ms_per_frame": sum(ms.values()), "message": metrics.get("note", "")}
+
+
+def _keyshot_cell(task: CellTask) -> dict:
+    import dataclasses
+    import itertools
+
+    from ..appearance.keyshot_config import KeyShotConfig
+    from ..appearance.pipeline import run_keyshot
+    from ..config import from_dict
+    from ..sources.open import open_sequence
+    from ..synth.trajectory import cut_labels
+    from .selection import (BOUNDARY_RULES, boundaries_of_segments, boundary_scores, load_labels,
+                            revisit_scores, true_boundaries)
+
+    config = from_dict(KeyShotConfig, task.params, where=f"{task.cell}: params")
+    source = open_sequence(task.sequence_path)
+    if config.fps is None and getattr(source, "fps", 0) > 0:
+        config = dataclasses.replace(config, fps=float(source.fps))
+    labels = load_labels(Path(task.sequence_path) / "labels.json")
+    frames = source if task.frames is None else itertools.islice(source, task.frames)
+    started = time.perf_counter()
+    result = run_keyshot(frames, config, progress=False)
+    wall_s = time.perf_counter() - started
+    if labels["frames"] > result.frames:
+        labels = cut_labels(labels, result.frames)
+    predicted = boundaries_of_segments(s.start for s in result.segments)
+    row = {"frames": result.frames, "keyframes": len(result.keyframes), "segments": len(result.segments),
+           "loop_closures": len(result.loop_closures), "wall_s": wall_s,
+           "ms_per_frame": 1e3 * wall_s / max(result.frames, 1)}
+    for rule in (r for r in KEYSHOT_RULES if r in BOUNDARY_RULES):
+        try:
+            truth = true_boundaries(labels, rule)
+        except InputError:  # labels without what the rule needs (e.g. item_in_view): no score for it
+            continue
+        precision, recall, f1 = boundary_scores(predicted, truth, task.tolerance)
+        row.update({f"{rule}_precision": precision, f"{rule}_recall": recall, f"{rule}_f1": f1})
+    row["revisit_precision"], row["revisit_recall"] = revisit_scores(result.loop_closures, labels)
+    return row
+
+
+# ------------------------------------------------------------------------------------------------ runner
+
+@dataclass(frozen=True)
+class AblationRun:
+    """What :func:`run_ablation` did: every cell's row (grid order) and the counts."""
+
+    rows: list
+    computed: int
+    skipped: int
+    worlds_generated: int
+    seconds: float
+
+
+def _identity(config: AblationConfig, cell: Cell) -> dict:
+    definition = {"kind": config.kind, "selector": cell.variant.selector, "params": cell.variant.params,
+                  "sequence": str(cell.sequence.path), "synth": cell.sequence.synth, "seed": cell.seed,
+                  "mode": cell.mode, "frames": config.frames, "odometry": config.odometry,
+                  "tolerance": config.tolerance}
+    return {"cell": cell.name, "kind": config.kind, "variant": cell.variant.name, "selector": cell.variant.selector,
+            "sequence": cell.sequence.name, "seed": cell.seed, "mode": cell.mode, "definition": _digest(definition)}
+
+
+def _finished_row(path: Path, identity: dict) -> dict | None:
+    try:
+        row = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if row.get("status") == "ok" and row.get("definition") == identity["definition"]:
+        return row
+    return None
+
+
+def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = "local", workers: int | None = None,
+                 ray_address: str | None = None, progress: bool = True) -> AblationRun:
+    """Run the grid of ``config`` into ``out_dir`` (module docstring) and write the results.
+
+    Raises:
+        InputError: ``out_dir`` is a file; a bad backend or worker count; ray missing for the ray backend.
+    """
+    out_dir = Path(out_dir).resolve()
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder")
+    check_backend(backend, workers)
+    started = time.perf_counter()
+    for sub in (CELLS_DIR, CACHE_DIR, RUNS_DIR):
+        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+    cells = expand_cells(config)
+    identities = [_identity(config, cell) for cell in cells]
+    rows: list[dict | None] = [_finished_row(out_dir / CELLS_DIR / f"{cell.name}.json", identity)
+                               for cell, identity in zip(cells, identities)]
+    todo = [i for i, row in enumerate(rows) if row is None]
+    sequence_paths = {i: str(cells[i].sequence.path) for i in todo}
+    worlds: dict[str, WorldTask] = {}
+    for i in todo:
+        cell = cells[i]
+        if cell.sequence.synthetic:
+            folder = world_folder(out_dir, cell, config.frames)
+            sequence_paths[i] = str(folder)
+            if not (folder / "summary.json").is_file():
+                worlds.setdefault(str(folder), WorldTask(synth_config_dict(cell.sequence, cell.seed, config.frames),
+                                                         str(cell.sequence.path), str(folder)))
+    world_tasks = list(worlds.values())
+    world_errors: dict[str, str] = {}
+    with tqdm(total=len(world_tasks) + len(todo), desc=f"ablation {config.kind}", unit="task",
+              disable=not progress) as bar:
+        if world_tasks:
+            bar.set_postfix_str("generating worlds")
+            for index, outcome in run_tasks(generate_world_task, world_tasks, backend, workers, ray_address):
+                if not isinstance(outcome, Done):
+                    world_errors[world_tasks[index].out] = f"world generation failed: {outcome.message}"
+                bar.update(1)
+        bar.set_postfix_str("running cells")
+        tasks, task_rows = [], []
+        for i in todo:
+            identity = {**identities[i], "sequence_path": sequence_paths[i]}
+            if sequence_paths[i] in world_errors:
+                rows[i] = _record(out_dir, {**identity, "status": "error", "message": world_errors[sequence_paths[i]]})
+                bar.update(1)
+                continue
+            cell = cells[i]
+            run_dir = out_dir / RUNS_DIR / cell.name
+            tasks.append(CellTask(cell.name, config.kind, cell.variant.selector, cell.variant.params,
+                                  sequence_paths[i], cell.seed, cell.mode, config.frames, config.odometry,
+                                  config.tolerance, str(run_dir)))
+            task_rows.append((i, identity, run_dir))
+        failures = 0
+        for index, outcome in run_tasks(run_cell_task, tasks, backend, workers, ray_address):
+            i, identity, run_dir = task_rows[index]
+            if isinstance(outcome, Done):
+                row = {**identity, "status": "ok", **outcome.value}
+                if config.kind == "slam":
+                    row["run_dir"] = run_dir.relative_to(out_dir).as_posix()
+            else:
+                failures += 1
+                row = {**identity, "status": "error", "message": outcome.message, "traceback": outcome.detail}
+            rows[i] = _record(out_dir, row)
+            bar.update(1)
+            bar.set_postfix(failed=failures)
+    write_results(config, rows, out_dir)
+    return AblationRun(rows, len(todo), len(cells) - len(todo), len(world_tasks) - len(world_errors),
+                       time.perf_counter() - started)
+
+
+def _record(out_dir: Path, row: dict) -> dict:
+    write_atomic(out_dir / CELLS_DIR / f"{row['cell']}.json", json.dumps(row, indent=1, default=str) + "\n")
+    return row
+
+
+def write_results(config: AblationConfig, rows: list[dict], out_dir: Path) -> list[str]:
+    """``results.csv``, ``results.md`` and the plots of ``rows``; returns the plot file names."""
+    write_atomic(out_dir / RESULTS_CSV, results_csv_text(rows, config.kind))
+    title = f"Ablation {config.source.stem if config.source else ''} ({config.kind})".replace("  ", " ")
+    if config.kind == "slam":
+        text = slam_markdown(rows, title, config.baseline, len(config.seeds))
+    else:
+        text = keyshot_markdown(rows, title, len(config.seeds), config.tolerance)
+    plots = write_plots(rows, config.kind, out_dir)
+    if plots:
+        text += "\n## Plots\n\n" + "\n".join(f"![{name}]({name})" for name in plots) + "\n"
+    write_atomic(out_dir / RESULTS_MD, text)
+    return plots
+
+
+def config_summary(config: AblationConfig) -> dict:
+    """The grid's shape as plain values."""
+    return {"kind": config.kind, "variants": len(config.variants), "sequences": len(config.sequences),
+            "seeds": len(config.seeds), "modes": len(config.modes) or 1, "frames": config.frames or 0}
+
+
+__all__ = ["AblationRun", "CellTask", "WorldTask", "config_summary", "run_ablation", "run_cell_task",
+           "write_results"]

@@ -1,62 +1,218 @@
-"""``keyshot demo``: the project's main job on an embedded default, written as one ``index.html``.
+"""``keyshot demo``: the whole mission on an embedded default, no download, linked from one ``index.html``.
 
-It grows with the project; today it generates the default hand-held investigation and shows what was
-generated: the summary, and one frame per labelled segment.
+Steps (each writes one folder of ``out``; the page shows their pictures and tables):
+
+1. ``handheld/``: a synthetic hand-held investigation (stereo, 512x384, 10 fps): three items visited in
+   turn, then the first revisited.
+2. ``keyshot/``: the key-shot method on its cam0 (``keyshot video``: segments, key-shots, key-frames,
+   revisits, ``report.html``) and ``score.txt``, its scores against the labels beside PySceneDetect and
+   uniform sampling (``keyshot score``).
+3. ``euroc/`` and ``odometry/``: a EuRoC-like stereo-inertial world flying the real V1_01 trajectory, and the
+   key-frame stereo odometry with the geometric selector and with ORB-SLAM3's rules (ATE, key-frames, time).
+4. ``policy/``: a short training of the learned policy with the geometric teacher
+   (``configs/train/demo.yaml``), its ONNX export with the parity check, and ``capture/``: a live-capture replay
+   of the hand-held world with it beside an analytic selector (JSON-line events).
+5. ``reconstruction/``: dense stereo, voxel merging and the Poisson surface of the key-frames of the
+   key-shot method's longest segment (ground-truth poses), with accuracy against the true geometry.
+6. ``ablation/``: a small ablation grid (``configs/ablation/demo_small.yaml``).
+
+The repository's ``configs/`` are read from the project root (an editable install or a source checkout).
 """
 from __future__ import annotations
 
+import contextlib
 import html
 import json
+import sys
+import time
+from dataclasses import replace
 from pathlib import Path
 
-import cv2
-import numpy as np
+from .errors import InputError
 
-from .config import load_config
-from .sources.synthetic import SyntheticSequence
-from .synth.config import SynthConfig
-from .synth.generate import generate_world
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+TRAIN_CONFIG = Path("configs/train/demo.yaml")
+ABLATION_CONFIG = Path("configs/ablation/demo_small.yaml")
+EUROC_CONFIG = Path("configs/synth/euroc_v101.yaml")
+EUROC_FRAMES = 300
+SELECTORS = ("geometric", "orbslam3")
 
-THUMB_WIDTH = 256
+
+class _Steps:
+    """Numbered progress lines on stderr and the seconds each step took."""
+
+    def __init__(self, total: int, progress: bool):
+        self.total, self.progress, self.seconds, self._number = total, progress, {}, 0
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        self._number += 1
+        if self.progress:
+            print(f"[{self._number}/{self.total}] {name}", file=sys.stderr, flush=True)
+        start = time.perf_counter()
+        yield
+        self.seconds[name] = time.perf_counter() - start
 
 
-def _segment_sheet(sequence: SyntheticSequence, path: Path) -> list[dict]:
-    """One middle frame of every labelled segment, side by side, written as a PNG contact sheet."""
-    segments = sequence.labels["segments"]
-    thumbs = []
-    for seg in segments:
-        middle = (seg["start"] + seg["end"]) // 2
-        image = sequence.euroc.image("cam0", middle, gray=False)
-        if image.ndim == 2:
-            image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-        h = int(round(image.shape[0] * THUMB_WIDTH / image.shape[1]))
-        thumbs.append(cv2.resize(image, (THUMB_WIDTH, h), interpolation=cv2.INTER_AREA))
-    sheet = np.concatenate(thumbs, axis=1)
-    cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
-    return segments
+def _project_file(relative: Path) -> Path:
+    path = PROJECT_ROOT / relative
+    if not path.is_file():
+        raise InputError(f"{path}: the demo needs the repository's {relative} (run it from a source checkout)")
+    return path
+
+
+def _worlds(out: Path, progress: bool) -> tuple[Path, Path]:
+    from .config import load_config
+    from .synth.config import SynthConfig
+    from .synth.generate import generate_world
+
+    handheld = load_config(SynthConfig)
+    handheld = replace(handheld, rig=replace(handheld.rig, stereo=True))
+    generate_world(handheld, out / "handheld", overwrite=True, progress=progress)
+    with contextlib.chdir(PROJECT_ROOT):  # the EuRoC config names its ground truth relative to the project
+        euroc = load_config(SynthConfig, _project_file(EUROC_CONFIG), frames=EUROC_FRAMES)
+        generate_world(euroc, out / "euroc", overwrite=True, progress=progress)
+    return out / "handheld", out / "euroc"
+
+
+def _longest_segment_keyframes(run_dir: Path, world: Path, out_csv: Path) -> dict:
+    """Write the key-frames of the run's longest segment as ``keyframes.csv``; return the segment."""
+    from .sources.euroc import EurocSequence
+
+    run = json.loads((run_dir / "keyshots.json").read_text())
+    segment = max(run["segments"], key=lambda s: s["end"] - s["start"])
+    frames = [k for k in run["keyframes"] if segment["start"] <= k <= segment["end"]]
+    t_ns = EurocSequence(world).cam0_t_ns
+    out_csv.write_text("t_ns,frame_index,reason\n" + "".join(f"{t_ns[k]},{k},keyshot\n" for k in frames))
+    return {**segment, "keyframes": frames}
+
+
+def _policy(out: Path, progress: bool) -> tuple[dict, str]:
+    from export.__main__ import export_command
+    from training.__main__ import train_command
+
+    with contextlib.chdir(PROJECT_ROOT):  # the training config names its synth configs relative to the project
+        metrics = train_command(_project_file(TRAIN_CONFIG), out / "policy", progress=progress,
+                                overrides={"data.cache_dir": str(out / "policy_cache")})
+    exported = export_command(out / "policy" / "policy.pt", out / "policy" / "policy.onnx")
+    return metrics, exported
 
 
 def run_demo(out: Path, progress: bool = True) -> Path:
     """Run the demo into ``out`` and return the path of its ``index.html``."""
+    from .commands.ablate import ablate_command
+    from .commands.capture import capture_command
+    from .commands.odometry import odometry_command
+    from .commands.reconstruct import reconstruct_command
+    from .commands.score import score_command
+    from .commands.video import video_command
+
+    out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    world_dir = out / "handheld"
-    summary = generate_world(load_config(SynthConfig), world_dir, overwrite=True, progress=progress)
-    sequence = SyntheticSequence(world_dir)
-    segments = _segment_sheet(sequence, out / "segments.png")
-    rows = "".join(f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(str(v))}</td></tr>"
-                   for k, v in summary.items())
-    seg_rows = "".join(f"<tr><td>{s['start']}</td><td>{s['end']}</td><td>{s['kind']}</td><td>{s['item']}</td></tr>"
-                       for s in segments)
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>keyshot_torch demo</title>
-<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px}}</style>
-</head><body><h1>keyshot_torch demo</h1>
-<h2>Synthetic hand-held investigation</h2><p>EuRoC ASL folder: <code>handheld/mav0</code>,
-labels: <a href="handheld/labels.json">labels.json</a></p>
-<table>{rows}</table>
-<h3>One frame per labelled segment</h3><img src="segments.png" alt="segments">
-<table><tr><th>start</th><th>end</th><th>kind</th><th>item</th></tr>{seg_rows}</table>
-<p>Revisits: <code>{html.escape(json.dumps(sequence.labels['revisits']))}</code></p>
-</body></html>"""
+    steps = _Steps(7, progress)
+    results: dict = {}
+    with steps("synthetic worlds"):
+        handheld, euroc = _worlds(out, progress)
+    with steps("key-shot selection"):
+        results["keyshot"] = video_command(handheld, out / "keyshot", progress=progress, overwrite=True)
+        score = score_command(out / "keyshot", handheld / "labels.json")
+        (out / "keyshot" / "score.txt").write_text(score)
+    with steps("odometry: geometric vs ORB-SLAM3 rules"):
+        results["odometry"] = {
+            name: odometry_command(euroc, name, mode="stereo", out_dir=out / "odometry" / name, progress=progress)
+            for name in SELECTORS}
+    with steps("learned policy: training and ONNX export"):
+        results["policy"], results["export"] = _policy(out, progress)
+    with steps("capture replay with the policy"):
+        with open(out / "capture_stdout.jsonl", "w") as stdout, contextlib.redirect_stdout(stdout):
+            results["capture"] = capture_command(handheld, out / "policy" / "policy.onnx",
+                                                 out=out / "capture" / "events.jsonl", progress=False)
+    with steps("reconstruction of the longest segment"):
+        results["segment"] = _longest_segment_keyframes(out / "keyshot", handheld, out / "segment_keyframes.csv")
+        results["reconstruction"] = reconstruct_command(handheld, out / "reconstruction", ground_truth=True,
+                                                        keyframes_csv=out / "segment_keyframes.csv",
+                                                        progress=progress)
+    with steps("small ablation"):
+        with contextlib.chdir(PROJECT_ROOT):
+            results["ablation"] = ablate_command(_project_file(ABLATION_CONFIG), out / "ablation",
+                                                 progress=progress)
+    return _write_index(out, results, steps.seconds)
+
+
+# ------------------------------------------------------------------------------------------------ the page
+
+def _table(rows: list[list], header: list[str]) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in row) + "</tr>" for row in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "-" if value is None else str(value)
+
+
+def _summary(summary: dict) -> str:
+    return _table([[k, v] for k, v in summary.items() if not isinstance(v, (dict, list))], ["", ""])
+
+
+def _link(path: str, text: str | None = None) -> str:
+    return f'<a href="{html.escape(path)}">{html.escape(text or path)}</a>'
+
+
+def _img(path: str, width: int = 900) -> str:
+    return f'<a href="{html.escape(path)}"><img src="{html.escape(path)}" width="{width}" alt="{html.escape(path)}"></a>'
+
+
+def _write_index(out: Path, results: dict, seconds: dict) -> Path:
+    odometry = results["odometry"]
+    odo_rows = [[name, s["frames"], s["keyframes"], s["ate_rmse_m"], s["ate_keyframes_rmse_m"],
+                 sum(v for k, v in s.items() if k.endswith("_ms_per_frame")), s.get("selector_ms_per_frame")]
+                for name, s in odometry.items()]
+    geo, orb = (odometry[n]["ate_rmse_m"] for n in SELECTORS)
+    change = f"{100 * (geo - orb) / orb:+.1f} %" if geo is not None and orb else "-"
+    segment = results["segment"]
+    ablation_md = out / "ablation" / "results.md"
+    ablation_text = ablation_md.read_text() if ablation_md.is_file() else "(no results.md)"
+    sections = [
+        "<h2>1. The synthetic hand-held investigation</h2>",
+        f"<p>A EuRoC ASL folder with labels: {_link('handheld/labels.json')}, "
+        f"{_link('handheld/summary.json')}.</p>",
+        "<h2>2. Key-shot selection</h2>",
+        f"<p>{_link('keyshot/report.html', 'The key-shot report')} (segments, key-shots, consistency curve, "
+        f"similarity matrices, revisits). Scores against the labels ({_link('keyshot/score.txt')}):</p>",
+        f"<pre>{html.escape((out / 'keyshot' / 'score.txt').read_text())}</pre>",
+        _img("keyshot/consistency.png"),
+        "<h2>3. Key-frame odometry: the geometric selector against ORB-SLAM3's rules</h2>",
+        f"<p>Stereo, {EUROC_FRAMES} frames of the EuRoC-like world ({_link('euroc/summary.json')}). ATE (SE(3)-"
+        f"aligned RMSE) change of the geometric selector against ORB-SLAM3's rules: <b>{change}</b>.</p>",
+        _table(odo_rows, ["selector", "frames", "key-frames", "ATE rmse (m)", "key-frame ATE rmse (m)",
+                          "ms / frame", "selector ms / frame"]),
+        "".join(_img(f"odometry/{n}/trajectory.png", 440) for n in SELECTORS),
+        "<h2>4. The learned policy</h2>",
+        f"<p>Trained with the geometric teacher ({_link('policy/metrics.json')}); exported: "
+        f"<code>{html.escape(results['export'])}</code></p>",
+        _img("policy/learning_curve.png", 700),
+        _summary(results["policy"]),
+        f"<h3>Capture replay</h3><p>Events: {_link('capture/events.jsonl')}</p>",
+        _summary(results["capture"]),
+        "<h2>5. Reconstruction of the longest segment</h2>",
+        f"<p>Segment frames {segment['start']}-{segment['end']} (key-shot {segment['keyshot']}), key-frames "
+        f"{segment['keyframes']}; {_link('reconstruction/points.ply')}, {_link('reconstruction/mesh.ply')}, "
+        f"{_link('reconstruction/reconstruction.json')}.</p>",
+        _img("reconstruction/reconstruction.png"),
+        _summary(results["reconstruction"]),
+        f"<h2>6. A small ablation</h2><p>{_link('ablation/results.csv')}, {_link('ablation/results.md')}</p>",
+        f"<pre>{html.escape(ablation_text)}</pre>",
+        "".join(_img(f"ablation/{p.name}", 440) for p in sorted((out / "ablation").glob("*.png"))),
+        "<h2>Time per step</h2>", _table([[k, f"{v:.1f} s"] for k, v in seconds.items()], ["step", "time"]),
+    ]
+    page = ("<!doctype html><html><head><meta charset='utf-8'><title>keyshot_torch demo</title><style>"
+            "body{font-family:sans-serif;margin:2em;max-width:1000px}table{border-collapse:collapse;margin:.5em 0}"
+            "td,th{border:1px solid #ccc;padding:2px 8px;text-align:left}pre{background:#f6f6f6;padding:.5em;"
+            "overflow-x:auto;font-size:12px}</style></head><body><h1>keyshot_torch demo</h1>"
+            + "\n".join(sections) + "</body></html>\n")
     index = out / "index.html"
     tmp = index.with_suffix(".html.tmp")
     tmp.write_text(page)

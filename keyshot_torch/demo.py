@@ -16,7 +16,9 @@ Steps (each writes one folder of ``out``; the page shows their pictures and tabl
    key-shot method's longest segment (ground-truth poses), with accuracy against the true geometry.
 6. ``ablation/``: a small ablation grid (``configs/ablation/demo_small.yaml``).
 
-The repository's ``configs/`` are read from the project root (an editable install or a source checkout).
+The repository's ``configs/`` are read from the project root (an editable install or a source checkout); the
+EuRoC-like worlds (steps 3, 4 and 6) fly the real EuRoC ground-truth trajectories of ``../shared/data/euroc_gt``
+(see ``../shared/data/SOURCES.md``), which the demo checks for before it starts.
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ ABLATION_CONFIG = Path("configs/ablation/demo_small.yaml")
 EUROC_CONFIG = Path("configs/synth/euroc_v101.yaml")
 EUROC_FRAMES = 300
 SELECTORS = ("geometric", "orbslam3")
+EUROC_TRAJECTORIES = ("MH_01_easy.txt", "V1_01_easy_original.txt")
 
 
 class _Steps:
@@ -59,6 +62,16 @@ def _project_file(relative: Path) -> Path:
     if not path.is_file():
         raise InputError(f"{path}: the demo needs the repository's {relative} (run it from a source checkout)")
     return path
+
+
+def _check_inputs() -> None:
+    for relative in (TRAIN_CONFIG, ABLATION_CONFIG, EUROC_CONFIG):
+        _project_file(relative)
+    folder = PROJECT_ROOT / ".." / "shared" / "data" / "euroc_gt"
+    missing = [name for name in EUROC_TRAJECTORIES if not (folder / name).is_file()]
+    if missing:
+        raise InputError(f"{folder.resolve()}: missing {', '.join(missing)}: the demo's EuRoC-like worlds fly the "
+                         "real EuRoC ground-truth trajectories (see ../shared/data/SOURCES.md)")
 
 
 def _worlds(out: Path, progress: bool) -> tuple[Path, Path]:
@@ -107,6 +120,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
     from .commands.score import score_command
     from .commands.video import video_command
 
+    _check_inputs()
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     steps = _Steps(7, progress)

@@ -5,17 +5,22 @@ synthetic investigation (generated with ``keyshot synth`` when absent; its EuRoC
 once to an MJPG video so PySceneDetect, which reads video files only, sees the same frames):
 
 (a) decode only: OpenCV, at the native size and resized to 512x384 (area interpolation);
-(b) the key-shot pipeline, decode included (decoding and the conversion to the working gray size in a second
-    thread, as `keyshot video` runs it), without the report; and the whole `keyshot video` command with it;
+(b) the key-shot pipeline alone (one thread, frames decoded and converted to the working gray size
+    beforehand); the pipeline with decoding included (decoding in one background thread, the conversion to
+    the working gray size and the motion estimation in a second, as `keyshot video` runs it), without the
+    report; and the whole `keyshot video` command with it;
 (c) PySceneDetect AdaptiveDetector (defaults) end to end: open_video + SceneManager.detect_scenes.
 
-All in one run; compare the ratios, not the absolute numbers (shared 2-core machine).
+All in one run; compare the ratios, not the absolute numbers (shared 2-core machine: the load average is
+printed before and after). The CPU time per frame (all threads of the process; PySceneDetect's and the
+external decoders' included) says what each costs when the cores are busy anyway.
 
     .venv/bin/python benchmarks/bench_keyshot_throughput.py [--synthetic DIR] [--repeats 1]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -24,20 +29,29 @@ import time
 from pathlib import Path
 
 import cv2
+import torch
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 REAL_VIDEO = PROJECT_ROOT / ".." / "shared" / "data" / "video" / "cockatoo_handheld.mp4"
 WORKING_SIZE = (512, 384)
 
 
-def timed(fn, repeats: int) -> tuple[float, int]:
-    """Median seconds of ``fn()`` over ``repeats`` calls and the frame count it returns."""
-    seconds, frames = [], 0
+def timed(fn, repeats: int) -> tuple[float, float, int]:
+    """Median wall and CPU seconds (all threads of this process) of ``fn()`` over ``repeats`` calls, and the frame
+    count it returns (a ``(seconds, cpu_seconds, frames)`` result times itself)."""
+    seconds, cpu_seconds, frames = [], [], 0
     for _ in range(repeats):
-        start = time.perf_counter()
-        frames = fn()
-        seconds.append(time.perf_counter() - start)
-    return statistics.median(seconds), frames
+        start, cpu_start = time.perf_counter(), time.process_time()
+        out = fn()
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+        elapsed, cpu, frames = out if isinstance(out, tuple) else (elapsed, cpu, out)
+        seconds.append(elapsed)
+        cpu_seconds.append(cpu)
+    return statistics.median(seconds), statistics.median(cpu_seconds), frames
+
+
+def load() -> str:
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + f" on {os.cpu_count()} cores"
 
 
 def decode_video(path: Path, resize: tuple[int, int] | None = None) -> int:
@@ -61,19 +75,43 @@ def decode_source(path: Path) -> int:
 
 
 def keyshot_pipeline(path: Path) -> int:
-    """The streaming pipeline over the source as `keyshot video` drives it, without writing anything."""
-    from keyshot_torch.commands.video import keyshot_pipeline_for, prefetch
+    """The streaming pipeline over the source as `keyshot video` drives it, without writing anything: decoding in
+    one thread, the conversion to the working gray size and the motion estimation in a second, the rest here."""
+    from keyshot_torch.commands.video import keyshot_pipeline_for, opencv_threads, staged_frames
     from keyshot_torch.sources.open import open_sequence
 
     source = open_sequence(path)
     pipeline, prepare = keyshot_pipeline_for(source)
     frames = 0
-    for frame in prefetch(prepare(frame) for frame in source):
-        pipeline.process(frame)
-        frames += 1
+    with opencv_threads(1):
+        for _, frame in staged_frames(source, prepare=prepare):
+            pipeline.process(frame)
+            frames += 1
     pipeline.flush()
     pipeline.result()
     return frames
+
+
+def keyshot_analysis(path: Path) -> tuple[float, float, int]:
+    """``(seconds, cpu_seconds, frames)`` of the pipeline alone, on one thread, over frames decoded and converted
+    to the working gray size beforehand."""
+    from keyshot_torch.appearance.pipeline import to_working_gray
+    from keyshot_torch.commands.video import keyshot_pipeline_for, opencv_threads
+    from keyshot_torch.sources.open import open_sequence
+    from keyshot_torch.types import Frame
+
+    source = open_sequence(path)
+    pipeline, _ = keyshot_pipeline_for(source)
+    size = pipeline.config.appearance.working_size
+    frames = [Frame(f.index, f.t_ns, to_working_gray(f.image, size)) for f in source]
+    with opencv_threads(1):
+        start, cpu_start = time.perf_counter(), time.process_time()
+        for frame in frames:
+            pipeline.process(frame)
+        pipeline.flush()
+        pipeline.result()
+        seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
+    return seconds, cpu_seconds, len(frames)
 
 
 def keyshot_video(path: Path) -> int:
@@ -109,6 +147,8 @@ def main() -> None:
                         help="synthetic world folder (generated with `keyshot synth --seed 1` when absent)")
     parser.add_argument("--repeats", type=int, default=1, help="runs per measurement (median)")
     args = parser.parse_args()
+    torch.set_num_threads(1)
+    print(load(), flush=True)
 
     inputs = []
     if REAL_VIDEO.is_file():
@@ -123,6 +163,7 @@ def main() -> None:
         measures = {
             "decode (OpenCV, native)": lambda v=video: decode_video(v),
             "decode + resize 512x384": lambda v=video: decode_video(v, WORKING_SIZE),
+            "keyshot analysis only (1 thread)": lambda v=video: keyshot_analysis(v),
             "keyshot pipeline (decode incl.)": lambda v=video: keyshot_pipeline(v),
             "keyshot video (with report)": lambda v=video: keyshot_video(v),
             "PySceneDetect AdaptiveDetector": lambda v=video: scenedetect_adaptive(v),
@@ -132,12 +173,13 @@ def main() -> None:
             measures["keyshot pipeline on the PNG folder"] = lambda f=folder: keyshot_pipeline(f)
         results = {}
         for label, fn in measures.items():
-            seconds, frames = timed(fn, args.repeats)
+            seconds, cpu_seconds, frames = timed(fn, args.repeats)
             results[label] = frames / seconds
-            print(f"  {name:26s} {label:36s} {frames:5d} frames {seconds:7.2f} s {frames / seconds:8.1f} frames/s",
-                  flush=True)
+            print(f"  {name:26s} {label:36s} {frames:5d} frames {seconds:7.2f} s {frames / seconds:8.1f} frames/s "
+                  f"{cpu_seconds / frames * 1e3:7.2f} CPU ms/frame", flush=True)
         rows.append((name, results))
 
+    print(load())
     print("\nratios (frames/s of the key-shot pipeline end to end divided by ...)")
     for name, results in rows:
         ours = results["keyshot pipeline (decode incl.)"]

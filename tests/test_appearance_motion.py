@@ -182,3 +182,80 @@ def test_config_defaults_and_validation():
         AppearanceConfig(bins=1)
     with pytest.raises(InputError, match="lowres_factor"):
         AppearanceConfig(lowres_factor=0.0)
+
+
+# ------------------------------------------------------------------------------------- the streaming fast path
+@pytest.mark.parametrize("grid, size, bins", [
+    ((32, 24), (128, 96), 16),   # the default grid, every cell 4 x 4 pixels
+    ((7, 5), (50, 37), 10),      # cells of unequal sizes, bins that do not divide 256
+    ((300, 2), (301, 5), 300),   # beyond uint8 index images: the bincount fallback
+])
+def test_fast_cell_histograms_give_the_torch_layer_numbers(grid, size, bins):
+    import torch
+
+    from keyshot_torch.appearance.histogram import CellHistograms, grid_hard_histogram
+
+    rng = np.random.default_rng(3)
+    gray = rng.integers(0, 256, size[::-1], dtype=np.uint8)
+    gray[0, :3] = (0, 255, 128)
+    image = gray.astype(np.float32) * np.float32(1.0 / 255.0)
+    valid = rng.random(size[::-1]) > 0.3
+    cells = CellHistograms(grid, size, bins)
+    np.testing.assert_array_equal(cells.bins_uint8(gray), cells.bins_float(image))
+    for mask in (None, valid):
+        torch_mask = None if mask is None else torch.from_numpy(mask)[None, None]
+        reference = grid_hard_histogram(torch.from_numpy(image)[None, None], grid, bins, torch_mask)[0].numpy()
+        fast = cells.histograms(cells.bins_uint8(gray), mask)
+        assert fast.shape == (grid[1], grid[0], bins)
+        np.testing.assert_allclose(fast, reference, atol=1e-6)
+    empty = np.zeros(size[::-1], bool)
+    assert not cells.histograms(cells.bins_uint8(gray), empty).any()  # no pixels: all-zero histograms
+    with pytest.raises(ShapeError, match="expected shape"):
+        cells.bins_uint8(gray[:-1])
+
+
+def test_fast_warped_similarity_gives_the_reference_path_numbers(texture):
+    """The pipeline's fused path against an OpenCV warp followed by the torch hard-binned similarity."""
+    import torch
+
+    from keyshot_torch.appearance.histogram import grid_similarity
+    from keyshot_torch.appearance.pipeline import WarpedCellSimilarity
+
+    matrix = similarity(1.02, 3.0, 9.5, -6.25)
+    previous = texture.astype(np.float32) * np.float32(1.0 / 255.0)
+    current_gray = moved(texture, similarity(1.02, 3.0, 12.5, -4.25))  # 3.6 px from the warp: cells differ
+    current = current_gray.astype(np.float32) * np.float32(1.0 / 255.0)
+    warped = cv2.warpAffine(previous, matrix, (WIDTH, HEIGHT), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    valid = cv2.warpAffine(np.ones_like(previous), matrix, (WIDTH, HEIGHT), flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0) > 0.5
+    as_tensor = lambda a: torch.from_numpy(a)[None, None]  # noqa: E731
+    reference = grid_similarity(as_tensor(current), as_tensor(warped), as_tensor(valid), soft=False)[0].numpy()
+    fast_path = WarpedCellSimilarity((32, 24), (WIDTH, HEIGHT), 16)
+    fast = fast_path(previous, fast_path.cells.bins_uint8(current_gray), matrix)
+    np.testing.assert_allclose(fast, reference, atol=1e-6)
+    assert 0.5 < fast.mean() < 0.97 and fast.min() < 0.8  # a real comparison: similar, not identical everywhere
+
+
+def test_measuring_ahead_gives_the_same_result_and_order_is_checked(texture):
+    from keyshot_torch.appearance.pipeline import KeyShotPipeline
+    from keyshot_torch.types import Frame
+
+    truths = [similarity(1.0, 0.3 * k, 2.0 * k, -1.0 * k) for k in range(12)]
+    frames = [Frame(k, k * 100_000_000, moved(texture, truth)) for k, truth in enumerate(truths)]
+    direct, ahead = KeyShotPipeline(fps=10.0), KeyShotPipeline(fps=10.0)
+    for frame in frames:
+        direct.process(frame)
+    for measured in [ahead.measure(frame) for frame in frames]:  # all measured before any is processed
+        ahead.process(measured)
+    first, second = direct.result(), ahead.result()
+    np.testing.assert_array_equal(first.motion, second.motion)
+    np.testing.assert_array_equal(first.consistency, second.consistency)
+    assert first.segments == second.segments and first.keyframes == second.keyframes
+    assert np.abs(first.motion[1:, 2]).min() > 1.0  # real motions were measured
+
+    pipeline = KeyShotPipeline(fps=10.0)
+    measured = [pipeline.measure(frame) for frame in frames[:2]]
+    with pytest.raises(InputError, match="order measured"):
+        pipeline.process(measured[1])
+    with pytest.raises(InputError, match="measured frames are still to be processed"):
+        pipeline.process(frames[2])

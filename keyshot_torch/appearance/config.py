@@ -47,7 +47,7 @@ class AppearanceConfig:
     motion_model: Literal["similarity", "affine", "none"] = "similarity"
     robust_method: Literal["ransac", "lmeds"] = "ransac"
     lowres_factor: float = 0.5
-    max_features: int = 300
+    max_features: int = 200
     feature_quality: float = 0.01
     feature_min_distance_px: float = 5.0
     feature_block_size: int = 5

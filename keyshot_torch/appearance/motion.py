@@ -90,7 +90,7 @@ class _LowRes:
         height, width = gray.shape
         size = (max(1, round(width * config.lowres_factor)), max(1, round(height * config.lowres_factor)))
         self.image = gray if size == (width, height) else cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
-        self.blank = float(self.image.std()) < config.blank_std
+        self.blank = float(cv2.meanStdDev(self.image)[1][0, 0]) < config.blank_std
         self._corners: np.ndarray | None = None
 
     def corners(self, config: AppearanceConfig) -> np.ndarray:

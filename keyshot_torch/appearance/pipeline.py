@@ -3,7 +3,8 @@
 Per frame: convert to gray and resize to the working size; estimate the motion from the previous frame
 (:class:`~keyshot_torch.appearance.motion.MotionEstimator`); warp the previous frame onto the current one and
 take the per-cell histogram intersection over the pixels that came from inside the previous frame (the
-fast hard-binning path of :func:`~keyshot_torch.appearance.histogram.grid_similarity`); push that map into
+hard-binning numbers of :func:`~keyshot_torch.appearance.histogram.grid_similarity` with ``soft=False``,
+from :class:`~keyshot_torch.appearance.histogram.CellHistograms`, its numpy / OpenCV form); push that map into
 the space-time stack (:class:`~keyshot_torch.appearance.stack.SpaceTimeStack`), whose consistency feeds the
 segmenter (:class:`~keyshot_torch.appearance.segment.StreamingSegmenter`); and update the scene models
 (:class:`~keyshot_torch.appearance.scene_model.SceneModels`) with the frame's 6 x 6 histograms.
@@ -13,8 +14,12 @@ Choices:
 * The streaming path warps with OpenCV's ``warpAffine`` (bilinear, border replicated, pixel centres at
   integers, and the valid mask as the bilinear warp of an all-ones image with zero padding): the numbers of
   :func:`~keyshot_torch.appearance.warp.warp_previous` (kornia) to interpolation rounding, about ten times
-  faster on a CPU. The kornia layers stay the differentiable path for training. Torch runs without grad and
-  single-threaded inside :meth:`KeyShotPipeline.process` (the caller's thread setting is restored).
+  faster on a CPU. The kornia and torch layers stay the differentiable path for training; the streaming
+  path uses no torch: on a 32 x 24 grid of a 512 x 384 frame, per-call tensor overhead cost more than the
+  arithmetic.
+* Streaming in two stages: :meth:`KeyShotPipeline.measure` (the gray conversion and the motion estimation,
+  about half of the work) can run in a thread ahead of :meth:`KeyShotPipeline.process` (the rest), as
+  `keyshot video` runs it; :meth:`~KeyShotPipeline.process` of an unmeasured frame does both.
 * The first frame has no previous one: its similarity map is all ones ("nothing changed") and its motion is
   the identity flagged ``"first"``. Frames without a measurable motion (blank, blurred, textureless) get the
   identity flagged by the estimator and never raise; a blank wall compares as identical histograms (a
@@ -31,41 +36,24 @@ Latency: an event about frame t is emitted while frame ``t + latency`` is proces
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
 import cv2
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from ..config import to_dict
 from ..errors import InputError, ShapeError
 from ..types import Frame
-from .histogram import grid_hard_histogram, grid_similarity
+from .histogram import CellHistograms
 from .keyshot_config import KeyShotConfig
-from .motion import MotionEstimator
+from .motion import MotionEstimate, MotionEstimator
 from .result import KeyShotEvent, KeyShotResult
 from .scene_model import SceneModels
 from .segment import SegmentParams, StreamingSegmenter, appearance_similarity_matrix
 from .stack import SpaceTimeStack
-
-
-@contextmanager
-def _torch_single_thread():
-    """Run torch single-threaded for the block, then restore the caller's setting.
-
-    The per-frame tensors are small: intra-op threads only add synchronisation (on a loaded 2-core machine a
-    32 x 24 grid histogram took 50 ms with two threads against 3 ms with one).
-    """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with torch.no_grad():
-            yield
-    finally:
-        torch.set_num_threads(threads)
 
 
 def segment_params(config: KeyShotConfig, fps: float) -> SegmentParams:
@@ -74,6 +62,7 @@ def segment_params(config: KeyShotConfig, fps: float) -> SegmentParams:
     return SegmentParams(
         boundary_window=max(1, frames(config.boundary_window_s, fps)),
         boundary_depth=config.boundary_depth,
+        boundary_depth_both=config.boundary_depth_both,
         boundary_sigma=config.boundary_smoothing_s * fps,
         peak_window=max(1, frames(config.peak_window_s, fps)),
         peak_sigma=config.peak_smoothing_s * fps,
@@ -98,27 +87,62 @@ def to_working_gray(image: np.ndarray, size: tuple[int, int], index: int = 0) ->
     return np.ascontiguousarray(gray)
 
 
-def warped_cell_similarity(previous: np.ndarray, current: torch.Tensor, matrix: np.ndarray,
-                           grid: tuple[int, int], bins: int, mask_threshold: float = 0.5) -> np.ndarray:
-    """Per-cell similarity of the current frame and the previous frame warped onto it (OpenCV warp).
+class WarpedCellSimilarity:
+    """Per-cell similarity of the current frame and the previous frame warped onto it: the fast path.
 
-    The previous frame is warped by ``matrix`` (previous -> current pixels, bilinear, border replicated); only
-    pixels whose valid-mask value (the bilinear warp of an all-ones image with zero padding) exceeds
-    ``mask_threshold`` count, in both histograms.
+    The previous frame is warped by OpenCV's ``warpAffine`` (bilinear, border replicated, pixel centres at
+    integers) and the valid mask is the bilinear warp of an all-ones image with zero padding: the numbers of
+    :func:`~keyshot_torch.appearance.warp.warp_previous` (kornia) to interpolation rounding. Only pixels whose
+    mask value exceeds ``mask_threshold`` count, in both histograms, which are hard-binned by
+    :class:`~keyshot_torch.appearance.histogram.CellHistograms` (the numbers of
+    :func:`~keyshot_torch.appearance.histogram.grid_similarity` with ``soft=False``).
+
+    Args:
+        grid: ``(columns, rows)``; size: ``(width, height)`` of the frames; bins; mask_threshold.
+    """
+
+    def __init__(self, grid: tuple[int, int], size: tuple[int, int], bins: int, mask_threshold: float = 0.5):
+        self.cells = CellHistograms(tuple(grid), tuple(size), bins)
+        self.mask_threshold = float(mask_threshold)
+        self._ones = np.ones((size[1], size[0]), np.float32)
+
+    def __call__(self, previous: np.ndarray, current_bins: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+        """Shape: previous ``(H, W)`` float32 in [0, 1]; current_bins ``(H, W)``, the current frame's bin image
+        (:meth:`CellHistograms.bins_uint8` or ``bins_float``); matrix ``(2, 3)``; output ``(rows, columns)``
+        float64."""
+        height, width = previous.shape
+        warped = cv2.warpAffine(previous, matrix, (width, height), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+        valid = cv2.warpAffine(self._ones, matrix, (width, height), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0.0) > self.mask_threshold
+        return self.cells.similarity(current_bins, self.cells.bins_float(warped), valid)
+
+
+def warped_cell_similarity(previous: np.ndarray, current, matrix: np.ndarray, grid: tuple[int, int], bins: int,
+                           mask_threshold: float = 0.5) -> np.ndarray:
+    """One-off form of :class:`WarpedCellSimilarity`.
 
     Shape:
-        previous: ``(H, W)`` float32 in [0, 1]; current: ``(1, 1, H, W)``; matrix ``(2, 3)``;
-        output ``(rows, columns)`` float64.
+        previous: ``(H, W)`` float32 in [0, 1]; current: ``(H, W)`` float32 or a ``(1, 1, H, W)`` tensor;
+        matrix ``(2, 3)``; output ``(rows, columns)`` float64.
     """
     height, width = previous.shape
-    warped = cv2.warpAffine(previous, matrix, (width, height), flags=cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_REPLICATE)
-    ones = np.ones_like(previous)
-    valid = cv2.warpAffine(ones, matrix, (width, height), flags=cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0) > mask_threshold
-    similarity = grid_similarity(current, torch.from_numpy(warped)[None, None], torch.from_numpy(valid)[None, None],
-                                 grid, bins, soft=False)
-    return similarity[0].double().numpy()
+    current = np.asarray(current, dtype=np.float32).reshape(height, width)
+    similarity = WarpedCellSimilarity(grid, (width, height), bins, mask_threshold)
+    return similarity(previous, similarity.cells.bins_float(current), np.asarray(matrix, dtype=np.float64))
+
+
+@dataclass(frozen=True)
+class MeasuredFrame(Frame):
+    """A frame at the working gray size with the motion into it measured (:meth:`KeyShotPipeline.measure`).
+
+    Attributes:
+        motion: the motion from the previously measured frame.
+        position: the frame's position in the measured stream (0, 1, ...).
+    """
+
+    motion: MotionEstimate | None = None
+    position: int = -1
 
 
 class KeyShotPipeline:
@@ -141,6 +165,10 @@ class KeyShotPipeline:
         self._delta = self.config.delta_frames(self.fps)
         self._sigma = self.config.sigma_frames(self.fps)
         self._motion = MotionEstimator(appearance)
+        self._cell_similarity = WarpedCellSimilarity(appearance.grid, appearance.working_size, appearance.bins,
+                                                     self.config.mask_threshold)
+        self._scene_cells = CellHistograms(tuple(self.config.scene_grid), appearance.working_size,
+                                           self.config.scene_bins)
         self._stack = SpaceTimeStack(appearance.grid, appearance.working_size, self._delta, self._sigma,
                                      self.config.track_break)
         self._segmenter = StreamingSegmenter(segment_params(self.config, self.fps))
@@ -156,6 +184,7 @@ class KeyShotPipeline:
             stability=self.config.key_model_stability)
         self.latency = self._stack.latency + self._segmenter.latency
         self._previous: np.ndarray | None = None
+        self._measured = 0  # frames through the motion estimator
         self._t_ns: list[int] = []
         self._motion_params: list[tuple[float, float, float, float]] = []
         self._confidence: list[float] = []
@@ -175,6 +204,11 @@ class KeyShotPipeline:
         return self._segmenter.decided
 
     @property
+    def key_model_frames(self) -> tuple[int, ...]:
+        """The frame of every key model stored so far (a loop closure's matched frame is one of them)."""
+        return tuple(self._scene.key_model_frames)
+
+    @property
     def last_frame_stats(self) -> dict:
         """The latest frame's ``mean_similarity``, ``motion_confidence``, ``motion_flag`` and the number of
         ``key_models`` so far (empty before the first frame)."""
@@ -183,21 +217,50 @@ class KeyShotPipeline:
         return {"mean_similarity": self._mean_similarity[-1], "motion_confidence": self._confidence[-1],
                 "motion_flag": self._flags[-1], "key_models": len(self._scene.key_model_frames)}
 
+    def measure(self, frame: Frame) -> MeasuredFrame:
+        """The first stage of :meth:`process`, for a thread running ahead of it: the frame at the working gray size
+        and the motion into it from the previously measured frame.
+
+        Measured frames must then be processed once each, in the order measured (the motion estimator keeps
+        the previous frame). Its cost is about half of the analysis, so a thread measuring ahead overlaps the
+        motion estimation with the rest.
+        """
+        gray, motion = self._measure(frame)
+        return MeasuredFrame(frame.index, frame.t_ns, gray, frame.imu, motion=motion, position=self._measured - 1)
+
+    def _measure(self, frame: Frame) -> tuple[np.ndarray, MotionEstimate]:
+        gray = to_working_gray(frame.image, self._size, frame.index)
+        motion = self._motion.update(gray)
+        self._measured += 1
+        return gray, motion
+
     def process(self, frame: Frame) -> list[KeyShotEvent]:
-        """Take the next frame; return the events that became final, ordered by frame."""
+        """Take the next frame (a :class:`MeasuredFrame` from :meth:`measure`, or any frame); return the events
+        that became final, ordered by frame."""
         if self._flushed:
             raise InputError("KeyShotPipeline.process: the pipeline was flushed; create a new one")
         index = self.frames
         if self._t_ns and int(frame.t_ns) <= self._t_ns[-1]:
             raise InputError(f"frame {frame.index}: t_ns {int(frame.t_ns)} does not increase "
                              f"(the previous frame is at {self._t_ns[-1]})")
-        gray = to_working_gray(frame.image, self._size, frame.index)
-        motion = self._motion.update(gray)
+        if isinstance(frame, MeasuredFrame):
+            if frame.position != index:
+                raise InputError(f"frame {frame.index}: measured at position {frame.position}, processed at {index} "
+                                 "(process measured frames once each, in the order measured)")
+            gray, motion = frame.image, frame.motion
+        else:
+            if self._measured != index:
+                raise InputError(f"frame {frame.index}: {self._measured - index} measured frames are still to be "
+                                 "processed before an unmeasured one")
+            gray, motion = self._measure(frame)
         current = gray.astype(np.float32) * np.float32(1.0 / 255.0)
-        with _torch_single_thread():
-            current_t = torch.from_numpy(current)[None, None]
-            similarity = self._similarity(current_t, motion.matrix)
-            scene = grid_hard_histogram(current_t, self.config.scene_grid, self.config.scene_bins)[0].numpy()
+        if self._previous is None:
+            columns, rows = self.config.appearance.grid
+            similarity = np.ones((rows, columns))
+        else:
+            similarity = self._cell_similarity(self._previous, self._cell_similarity.cells.bins_uint8(gray),
+                                               motion.matrix)
+        scene = self._scene_cells.histograms(self._scene_cells.bins_uint8(gray)).astype(np.float32)
         self._previous = current
         self._t_ns.append(int(frame.t_ns))
         m = motion.matrix
@@ -214,14 +277,6 @@ class KeyShotPipeline:
         if closure is not None:
             events.append(KeyShotEvent("revisit", index, loop_closure=closure))
         return sorted(events, key=lambda e: e.frame)
-
-    def _similarity(self, current: torch.Tensor, matrix: np.ndarray) -> np.ndarray:
-        if self._previous is None:
-            columns, rows = self.config.appearance.grid
-            return np.ones((rows, columns))
-        appearance = self.config.appearance
-        return warped_cell_similarity(self._previous, current, matrix, appearance.grid, appearance.bins,
-                                      self.config.mask_threshold)
 
     def flush(self) -> list[KeyShotEvent]:
         """Decide everything still held back (end of the sequence); later calls return nothing."""

@@ -34,6 +34,17 @@ Grid = tuple[int, int]
 Size = tuple[int, int]
 
 
+@functools.lru_cache(maxsize=8)
+def _centre_axes(grid: Grid, size: Size) -> tuple[np.ndarray, np.ndarray]:
+    """The x of the cell centres of a grid row and the y of those of a column (:func:`cell_centres`).
+
+    Shape: ``(columns,)``, ``(rows,)``; cached, do not modify.
+    """
+    columns, rows = grid
+    width, height = size
+    return (np.arange(columns) + 0.5) * width / columns - 0.5, (np.arange(rows) + 0.5) * height / rows - 0.5
+
+
 def cell_centres(grid: Grid, size: Size) -> np.ndarray:
     """Pixel coordinates of the cell centres, row by row (pixel centres at integers).
 
@@ -42,27 +53,27 @@ def cell_centres(grid: Grid, size: Size) -> np.ndarray:
 
     Shape: output ``(rows * columns, 2)`` ``(x, y)``.
     """
-    columns, rows = grid
-    width, height = size
-    x = (np.arange(columns) + 0.5) * width / columns - 0.5
-    y = (np.arange(rows) + 0.5) * height / rows - 0.5
-    xx, yy = np.meshgrid(x, y)
+    xx, yy = np.meshgrid(*_centre_axes(tuple(grid), tuple(size)))
     return np.stack([xx.ravel(), yy.ravel()], -1)
 
 
 @functools.lru_cache(maxsize=8)
-def _cell_of_pixel(grid: Grid, size: Size) -> np.ndarray:
-    """Flat cell index of every pixel as in the grid histograms, framed by a one-pixel border of -1.
+def _axis_cells(grid: Grid, size: Size) -> tuple[np.ndarray, np.ndarray]:
+    """Per axis, the cell offset of every pixel as in the grid histograms, framed by a one-pixel border.
 
-    Shape: ``(H + 2, W + 2)``, entry ``[py + 1, px + 1]`` for pixel ``(px, py)``; read-only, cached.
+    ``rows_lut[py + 1] + columns_lut[px + 1]`` is the flat cell of pixel ``(px, py)``; the border entries are
+    so negative that any sum with one of them is below -1. Shape: ``(H + 2,)``, ``(W + 2,)`` int64; read-only.
     """
     columns, rows = grid
     width, height = size
-    lut = np.full((height + 2, width + 2), -1, np.int64)
-    lut[1:-1, 1:-1] = ((np.arange(height)[:, None] * rows // height) * columns
-                       + np.arange(width)[None, :] * columns // width)
-    lut.setflags(write=False)
-    return lut
+    outside = -2 * rows * columns
+    rows_lut = np.full(height + 2, outside, np.int64)
+    rows_lut[1:-1] = np.arange(height) * rows // height * columns
+    columns_lut = np.full(width + 2, outside, np.int64)
+    columns_lut[1:-1] = np.arange(width) * columns // width
+    for lut in (rows_lut, columns_lut):
+        lut.setflags(write=False)
+    return rows_lut, columns_lut
 
 
 def cells_at(points_xy: np.ndarray, grid: Grid, size: Size) -> np.ndarray:
@@ -77,10 +88,11 @@ def cells_at(points_xy: np.ndarray, grid: Grid, size: Size) -> np.ndarray:
 
 def _cells_at_xy(x: np.ndarray, y: np.ndarray, grid: Grid, size: Size) -> np.ndarray:
     width, height = size
+    rows_lut, columns_lut = _axis_cells(tuple(grid), tuple(size))
     # the nearest pixel is floor(p + 0.5); one more for the border, where everything outside lands
     column = np.clip(x + 1.5, 0, width + 1).astype(np.intp)
     row = np.clip(y + 1.5, 0, height + 1).astype(np.intp)
-    return _cell_of_pixel(tuple(grid), tuple(size))[row, column]
+    return np.maximum(rows_lut.take(row) + columns_lut.take(column), -1)
 
 
 def homogeneous(matrix: np.ndarray) -> np.ndarray:
@@ -120,11 +132,14 @@ def track_cells(transforms: np.ndarray, grid: Grid, size: Size) -> np.ndarray:
 
     Shape: transforms ``(K, 3, 3)`` -> ``(K, rows * columns)`` int64.
     """
-    centres = cell_centres(grid, size)
-    homogeneous_centres = np.concatenate([centres, np.ones((len(centres), 1))], 1)
-    # one matrix product for all frames: rows 2k and 2k + 1 are frame k's x and y
-    points = (transforms[:, :2].reshape(-1, 3) @ homogeneous_centres.T).reshape(len(transforms), 2, -1)
-    return _cells_at_xy(points[:, 0], points[:, 1], grid, size)
+    x, y = _centre_axes(tuple(grid), tuple(size))
+    # cell centres lie on a grid, so each coordinate is a column term plus a row term (and elementwise
+    # arithmetic avoids small BLAS calls, whose threads spin against the decoding thread)
+    a = transforms[:, :2, :, None]
+    points_x = (a[:, 0, 0] * x + a[:, 0, 2])[:, None, :] + (a[:, 0, 1] * y)[:, :, None]
+    points_y = (a[:, 1, 0] * x + a[:, 1, 2])[:, None, :] + (a[:, 1, 1] * y)[:, :, None]
+    count = len(transforms)
+    return _cells_at_xy(points_x.reshape(count, -1), points_y.reshape(count, -1), grid, size)
 
 
 def gaussian_weights(delta: int, sigma: float) -> np.ndarray:
@@ -157,18 +172,20 @@ def accumulate(similarities: np.ndarray, cells: np.ndarray, weights: np.ndarray,
         similarities ``(K, rows * columns)``, cells ``(K, rows * columns)``, weights ``(K,)``,
         measured ``(K,)`` -> ``(rows * columns,)``.
     """
-    along = np.take_along_axis(similarities, np.maximum(cells, 0), axis=1)
+    count, size = similarities.shape
     lost = cells < 0
+    along = similarities.take(np.maximum(cells, 0) + np.arange(0, count * size, size)[:, None])
     along[lost] = 0.0
     if measured is not None:
-        lost |= ~np.asarray(measured, dtype=bool)[:, None] & (along < break_below)
+        unmeasured = np.flatnonzero(~np.asarray(measured, dtype=bool))
+        lost[unmeasured] |= along[unmeasured] < break_below
     kept = ~lost
     # later frames: the step into frame k counts if no step after the centre and before k lost the point
     along[centre + 2:] *= np.cumprod(kept[centre + 1:-1], axis=0, dtype=bool)
     # earlier frames: frame k is reached from the centre through the steps centre, centre-1, ..., k+1
     if centre > 0:
         along[centre - 1::-1] *= np.cumprod(kept[centre:0:-1], axis=0, dtype=bool)
-    return weights @ along / weights.sum()
+    return np.einsum("k,kc->c", weights, along) / weights.sum()
 
 
 class SpaceTimeStack:
@@ -185,6 +202,11 @@ class SpaceTimeStack:
     :meth:`push` takes frame n's similarity map and the motion from frame n-1 to n (the identity for the first
     frame) and returns ``(t, accumulated)`` for every frame t that became complete (``t = n - δ``); :meth:`flush`
     returns the remaining frames, integrated over the part of their window that exists.
+
+    The buffer holds the frames of the next window to integrate, each with the map from the window's centre
+    frame to it (:func:`window_transforms`, kept up to date rather than recomposed for every window: a new
+    frame's map is its motion times the previous frame's, and moving the centre on one frame multiplies every
+    map by the inverse of the motion into the new centre).
     """
 
     def __init__(self, grid: Grid, size: Size, delta: int, sigma: float, break_below: float = 0.5):
@@ -197,6 +219,7 @@ class SpaceTimeStack:
         self._similarities: deque[np.ndarray] = deque()
         self._motions: deque[np.ndarray] = deque()
         self._measured: deque[bool] = deque()
+        self._from_centre = np.zeros((0, 3, 3))  # the map from frame self._next to each buffered frame
         self._first = 0  # frame index of the oldest buffered frame
         self._next = 0  # the next frame to integrate
         self._count = 0  # frames pushed
@@ -212,9 +235,12 @@ class SpaceTimeStack:
         if similarity.shape != (rows, columns):
             raise ShapeError(f"SpaceTimeStack.push: similarity: expected shape ({rows}, {columns}), "
                              f"got {similarity.shape}")
+        motion = homogeneous(motion)
         self._similarities.append(similarity.ravel())
-        self._motions.append(homogeneous(motion))
+        self._motions.append(motion)
         self._measured.append(bool(measured))
+        latest = motion @ self._from_centre[-1] if len(self._from_centre) else np.eye(3)
+        self._from_centre = np.concatenate([self._from_centre, latest[None]])
         self._count += 1
         out = []
         while self._next + self.delta < self._count:
@@ -232,18 +258,22 @@ class SpaceTimeStack:
         lo = max(0, t - self.delta)
         hi = min(self._count - 1, t + self.delta)
         while self._first < lo:  # drop what no later window needs
-            self._similarities.popleft()
-            self._motions.popleft()
-            self._measured.popleft()
+            for buffer in (self._similarities, self._motions, self._measured):
+                buffer.popleft()
+            self._from_centre = self._from_centre[1:]
             self._first += 1
-        window = slice(lo - self._first, hi - self._first + 1)
-        motions = np.stack(list(self._motions)[window])
-        similarities = np.stack(list(self._similarities)[window])
-        measured = np.array(list(self._measured)[window])
-        cells = track_cells(window_transforms(motions, t - lo), self.grid, self.size)
+        # the buffer now holds exactly the window lo..hi
+        similarities = np.stack(self._similarities)
+        measured = np.fromiter(self._measured, bool, len(self._measured))
+        cells = track_cells(self._from_centre, self.grid, self.size)
         weights = self.weights[lo - t + self.delta:hi - t + self.delta + 1]
         accumulated = accumulate(similarities, cells, weights, t - lo, measured, self.break_below)
         self._next = t + 1
+        if self._next < self._count:  # move the centre on to the next frame
+            centre = self._next - self._first
+            undo = np.linalg.inv(self._motions[centre])
+            self._from_centre = np.einsum("kij,jl->kil", self._from_centre, undo)
+            self._from_centre[centre] = np.eye(3)
         columns, rows = self.grid
         return t, accumulated.reshape(rows, columns)
 

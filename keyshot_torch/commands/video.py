@@ -10,10 +10,11 @@ leaves nothing behind):
 * ``consistency.png``, ``similarity_matrix.png``, ``scene_similarity.png`` (:mod:`keyshot_torch.report.plots`);
 * ``report.html`` (:mod:`keyshot_torch.report.html`); ``keyshot_config.yaml``: the configuration used.
 
-Images come from the single decoding pass. A second thread decodes ahead of the analysis (both cores in
-use), encodes every frame as JPEG (full size and thumbnail) and converts the pipeline's copy to its working
-gray size. :class:`FrameKeeper` holds the last ``latency + margin`` encoded frames (bounded memory: about
-150 kB a 720p frame) and a sparse archive of thumbnails over the whole pass. The pipeline reports a key-frame
+Images come from the single decoding pass. Two threads run ahead of the analysis (both cores in use): one
+decodes, one converts the pipeline's copy to its working gray size and measures the motion. :class:`FrameKeeper` holds the last
+``latency + margin`` frames, decoded (:class:`DecodedFrame`, JPEG-encoded only when one is written) while
+they fit in ``RAW_BUFFER_BYTES`` (2.8 MB a 720p frame), else encoded by the decoding thread (about 150 kB
+a 720p frame), and a sparse archive of thumbnails over the whole pass. The pipeline reports a key-frame
 at most its latency after the frame, and a segment's key-shot is one of its key-frames, so every key-frame's
 image is written as a candidate when its event arrives and the candidates a closed segment did not choose
 are deleted. A loop closure's matched frame (a key model's frame, far in the past) gets its thumbnail when
@@ -28,6 +29,7 @@ import shutil
 import threading
 import time
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -53,6 +55,10 @@ JPEG_QUALITY = 92
 THUMBNAIL_WIDTH = 240
 BUFFER_MARGIN = 8
 PREFETCH_FRAMES = 8
+RAW_BUFFER_BYTES = 512 * 2**20
+"""The recent frames are kept decoded (and JPEG-encoded only when one is needed) while they fit in this."""
+SPARSE_ARCHIVE_STRIDE = 16
+"""Archive stride when the pipeline reports its key models (their thumbnails are then taken at once)."""
 
 
 def _bgr(image: np.ndarray) -> np.ndarray:
@@ -86,19 +92,49 @@ def encode_frame(frame: Frame, thumbnail_width: int = THUMBNAIL_WIDTH) -> Encode
     return EncodedFrame(frame.index, encode_jpeg(frame.image), encode_jpeg(frame.image, thumbnail_width))
 
 
+class DecodedFrame:
+    """A frame kept decoded, with the ``jpeg`` and ``thumbnail`` bytes of :class:`EncodedFrame` made on first use.
+
+    Encoding every frame of a pass costs more than the whole analysis; only key-frame candidates and key-model
+    frames are ever written.
+    """
+
+    def __init__(self, frame: Frame, thumbnail_width: int = THUMBNAIL_WIDTH):
+        self.index = frame.index
+        self.image = frame.image
+        self.thumbnail_width = thumbnail_width
+        self._jpeg: bytes | None = None
+        self._thumbnail: bytes | None = None
+
+    @property
+    def jpeg(self) -> bytes:
+        if self._jpeg is None:
+            self._jpeg = encode_jpeg(self.image)
+        return self._jpeg
+
+    @property
+    def thumbnail(self) -> bytes:
+        if self._thumbnail is None:
+            self._thumbnail = encode_jpeg(self.image, self.thumbnail_width)
+        return self._thumbnail
+
+
 class FrameKeeper:
     """The last ``recent`` frames (JPEG bytes), and thumbnails of every ``stride``-th frame of the pass.
+
+    Frames are :class:`EncodedFrame` s or :class:`DecodedFrame` s (whose bytes are made when asked for).
 
     Memory is bounded: ``recent`` JPEG frames plus at most ``archive_size`` thumbnails; the stride doubles
     (dropping every other archived thumbnail) whenever the archive would grow beyond that.
     """
 
-    def __init__(self, recent: int, archive_size: int = 512):
-        if recent < 1 or archive_size < 2:
-            raise InputError(f"FrameKeeper: expected recent >= 1 and archive_size >= 2, got {recent}, {archive_size}")
+    def __init__(self, recent: int, archive_size: int = 512, stride: int = 1):
+        if recent < 1 or archive_size < 2 or stride < 1:
+            raise InputError(f"FrameKeeper: expected recent >= 1, archive_size >= 2 and stride >= 1, got {recent}, "
+                             f"{archive_size}, {stride}")
         self.recent = recent
         self.archive_size = archive_size
-        self.stride = 1
+        self.stride = stride
         self._frames: OrderedDict[int, EncodedFrame] = OrderedDict()
         self._archive: dict[int, bytes] = {}
 
@@ -128,6 +164,21 @@ class FrameKeeper:
             return None
         nearest = min(self._archive, key=lambda i: (abs(i - index), i))
         return nearest, self._archive[nearest]
+
+
+@contextmanager
+def opencv_threads(count: int):
+    """Run OpenCV with ``count`` worker threads for the block, then restore the previous setting.
+
+    While one thread decodes and another analyses, OpenCV's own workers only add synchronisation on the
+    frame-sized images here.
+    """
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(count)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
 
 
 def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES) -> Iterator:
@@ -170,6 +221,18 @@ def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES) -> Iterator:
     finally:
         stop.set()
         thread.join()
+
+
+def staged_frames(source: Iterable[Frame], keep=None, prepare=None) -> Iterator[tuple[object, Frame]]:
+    """``(keep(frame), prepare(frame))`` pairs made ahead in two background threads: decoding and ``keep`` in
+    one, ``prepare`` (e.g. a pipeline's first stage) in the other; ``keep`` None gives None, ``prepare`` None
+    passes the frame on. Two threads ahead of the consumer balance themselves over two cores, whether decoding
+    (a large video) or the analysis (a small one) is the heavier part.
+    """
+    decoded = prefetch(((None if keep is None else keep(frame)), frame) for frame in source)
+    if prepare is None:
+        return decoded
+    return prefetch((kept, prepare(frame)) for kept, frame in decoded)
 
 
 # ----------------------------------------------------------------------------------------- the pass
@@ -238,17 +301,30 @@ def run_pass(source, pipeline, run_dir: Path, progress: bool = True, prepare=Non
     """Drive the streaming ``pipeline`` (``process(frame) -> events``, ``flush()``, ``result()``, ``latency``)
     over ``source`` once, collecting images into ``run_dir``. Returns ``(result, collector, seconds)``.
 
-    The decoding thread also encodes every frame as JPEG (full size and thumbnail) and runs
-    ``prepare(frame) -> frame`` on the pipeline's copy of it (e.g. the conversion to its working size).
+    ``prepare(frame) -> frame`` runs on the pipeline's copy of each frame in a second thread between the
+    decoding thread and the pipeline (:func:`staged_frames`; e.g. the conversion to the working size and the
+    motion estimation). Recent frames are kept decoded and encoded as JPEG only when written,
+    unless ``latency + margin`` of them would exceed ``RAW_BUFFER_BYTES``: then the decoding thread encodes
+    every frame (full size and thumbnail). The thumbnail archive takes every ``SPARSE_ARCHIVE_STRIDE``-th frame
+    from the start when the pipeline exposes ``key_model_frames`` (it is only a fallback then), every frame
+    otherwise.
     """
-    keeper = FrameKeeper(int(pipeline.latency) + BUFFER_MARGIN)
+    recent = int(pipeline.latency) + BUFFER_MARGIN
+    reports_key_models = getattr(pipeline, "key_model_frames", None) is not None
+    keeper = FrameKeeper(recent, stride=SPARSE_ARCHIVE_STRIDE if reports_key_models else 1)
     collector = _Collector(run_dir, keeper)
     total = len(source) if hasattr(source, "__len__") and len(source) > 0 else None
     started = time.perf_counter()
     count = 0
-    decoded = ((encode_frame(frame), frame if prepare is None else prepare(frame)) for frame in source)
-    with tqdm(total=total, desc="keyshot video", unit="frame", disable=not progress) as bar:
-        for encoded, frame in prefetch(decoded):
+
+    def keep(frame: Frame):
+        if frame.image.nbytes * recent <= RAW_BUFFER_BYTES:
+            return DecodedFrame(frame)
+        return encode_frame(frame)
+
+    frames = staged_frames(source, keep, prepare)
+    with tqdm(total=total, desc="keyshot video", unit="frame", disable=not progress) as bar, opencv_threads(1):
+        for encoded, frame in frames:
             keeper.add(encoded)
             collector.handle(pipeline.process(frame), pipeline)
             count += 1
@@ -304,20 +380,16 @@ def _publish(tmp: Path, out_dir: Path) -> None:
 
 def keyshot_pipeline_for(source, config=None):
     """``(pipeline, prepare)``: the streaming key-shot pipeline at the source's frame rate (unless the config
-    fixes one), and the conversion of a frame to the pipeline's working gray image, for :func:`run_pass` to run
-    in the decoding thread."""
+    fixes one), and its first stage (:meth:`~keyshot_torch.appearance.pipeline.KeyShotPipeline.measure`: the
+    conversion of a frame to the working gray size and the motion estimation), for :func:`run_pass` to run in
+    a thread ahead of the pipeline; the frames it returns must be processed in order."""
     from ..appearance.keyshot_config import KeyShotConfig
-    from ..appearance.pipeline import KeyShotPipeline, to_working_gray
+    from ..appearance.pipeline import KeyShotPipeline
 
     config = config or KeyShotConfig()
     fps = config.fps if config.fps is not None else getattr(source, "fps", None)
     pipeline = KeyShotPipeline(config, fps if fps and np.isfinite(fps) and fps > 0 else None)
-    size = config.appearance.working_size
-
-    def prepare(frame: Frame) -> Frame:
-        return Frame(frame.index, frame.t_ns, to_working_gray(frame.image, size, frame.index), frame.imu)
-
-    return pipeline, prepare
+    return pipeline, pipeline.measure
 
 
 def video_command(input: str | Path, out_dir: str | Path, config_path: str | Path | None = None,

@@ -139,7 +139,7 @@ def test_streaming_events_match_the_result_within_the_latency(streamed, results)
     assert [e.segment for e in everything if e.kind == "segment"] == list(result.segments)
     assert [e.loop_closure for e in everything if e.kind == "revisit"] == list(result.loop_closures)
     assert all(processed - e.frame <= pipeline.latency for processed, e in events)
-    assert pipeline.latency == 32 + 15 + 10  # δ + peak window + boundary window (no extra smoothing)
+    assert pipeline.latency == 32 + 15 + 20  # δ + peak window + boundary look-ahead (window and floor)
 
 
 def test_same_input_same_result(worlds, results):

@@ -57,6 +57,18 @@ def test_shallow_or_unrisen_minima_and_too_short_segments_are_not_boundaries():
     assert [s.start for s in segment_consistency(c, one_sided)[0]] == [0, 60]
     c = np.where(np.arange(n) < 60, 0.9, 0.7) - 0.1 * bump(n, 60, 2)  # 0.1 on the right: still none
     assert [s.start for s in segment_consistency(c, one_sided)[0]] == [0]
+    # a whip pan: 15 frames of consistency near 0, longer than the window; only with a floor is the rise after
+    # it seen, and the boundary is at the floor's first frame
+    frames = np.arange(n)
+    c = np.where((frames >= 50) & (frames < 65), 0.02 + 0.005 * (frames % 2), 0.9)
+    assert [s.start for s in segment_consistency(c, PARAMS)[0]] == [0]
+    floored = SegmentParams(10, 0.25, 0.0, 10, 2.0, None, 0, boundary_floor=0.05)
+    streamed = StreamingSegmenter(floored)
+    for value in c:
+        streamed.push(value)
+    streamed.flush()
+    assert [s.start for s in segment_consistency(c, floored)[0]] == [0, 50] == streamed.boundaries
+    assert streamed.latency == PARAMS.peak_window + 2 * PARAMS.boundary_window
     # two deep dips 6 frames apart (closer than the 10-frame window): one boundary, at the lower one
     c = 0.9 - 0.6 * bump(n, 50, 1.5) - 0.5 * bump(n, 56, 1.5)
     assert [s.start for s in segment_consistency(c, PARAMS)[0]] == [0, 50]
@@ -115,6 +127,8 @@ def test_single_frame_empty_and_bad_values():
         segmenter.push(0.5)
     with pytest.raises(InputError, match="boundary_depth"):
         SegmentParams(10, 0.0, 0.0, 10, 0.0, None, 0)
+    with pytest.raises(InputError, match="boundary_floor"):
+        SegmentParams(10, 0.2, 0.0, 10, 0.0, None, 0, boundary_floor=-0.1)
     with pytest.raises(InputError, match="boundary_depth_both"):
         SegmentParams(10, 0.2, 0.0, 10, 0.0, None, 0, boundary_depth_both=0.3)
 

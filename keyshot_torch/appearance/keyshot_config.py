@@ -46,6 +46,9 @@ class KeyShotConfig:
             investigations the turns out of an item and into the next dip 0.3-0.7 below the item's side but
             only 0.15-0.3 below the walk between them, which is itself inconsistent; orbiting an item dips
             0.15-0.3 on both sides.
+        boundary_floor: a minimum followed by at least half a ``boundary_window_s`` of frames within this of
+            it (a whip pan: consistency near 0 for a second or more) has its "after" side measured past them
+            (see ``segment.py``); None: off. It doubles the boundary look-ahead.
         peak_smoothing_s: Gaussian σ (seconds) of the smoothed consistency whose peaks are key-frames; 0 takes
             the consistency itself (already a Gaussian integral over the stack), which makes every key-shot
             the exact consistency maximum of its segment.
@@ -83,6 +86,7 @@ class KeyShotConfig:
     boundary_window_s: float = 1.0
     boundary_depth: float = 0.25
     boundary_depth_both: float | None = 0.2
+    boundary_floor: float | None = 0.05
     peak_smoothing_s: float = 0.0
     peak_window_s: float = 1.5
     max_gap_s: float | None = 5.0
@@ -115,6 +119,7 @@ class KeyShotConfig:
         need(0 < self.boundary_depth <= 1, "boundary_depth", "a value in (0, 1]")
         need(self.boundary_depth_both is None or 0 < self.boundary_depth_both <= self.boundary_depth,
              "boundary_depth_both", "None or a value in (0, boundary_depth]")
+        need(self.boundary_floor is None or 0 <= self.boundary_floor < 1, "boundary_floor", "None or a value in [0, 1)")
         need(self.peak_smoothing_s >= 0, "peak_smoothing_s", "a duration >= 0")
         need(self.peak_window_s > 0, "peak_window_s", "a duration > 0")
         need(self.max_gap_s is None or self.max_gap_s > 0, "max_gap_s", "None or a duration > 0")

@@ -63,6 +63,7 @@ def segment_params(config: KeyShotConfig, fps: float) -> SegmentParams:
         boundary_window=max(1, frames(config.boundary_window_s, fps)),
         boundary_depth=config.boundary_depth,
         boundary_depth_both=config.boundary_depth_both,
+        boundary_floor=config.boundary_floor,
         boundary_sigma=config.boundary_smoothing_s * fps,
         peak_window=max(1, frames(config.peak_window_s, fps)),
         peak_sigma=config.peak_smoothing_s * fps,

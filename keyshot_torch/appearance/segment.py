@@ -10,7 +10,10 @@ value at a time. Everything is decided with a bounded look-ahead, in frame order
   and below the highest ``y`` in the ``boundary_window`` frames after it. The deeper side must reach
   ``boundary_depth`` and the shallower ``boundary_depth_both`` (None: ``boundary_depth`` too). A walk between
   two items is itself a low, inconsistent stretch, so the turn out of an item (or into the next) is deep on
-  the item's side and shallower on the walk's. So boundaries are local minima with a two-sided depth
+  the item's side and shallower on the walk's. With ``boundary_floor`` (not None) a minimum may be the start
+  of a flat floor (a whip pan: at least ``boundary_window // 2`` frames within ``boundary_floor`` of the
+  minimum); the "after" side is then measured in the ``boundary_window`` frames after the floor (counted up to
+  ``boundary_window`` frames long), which doubles the boundary look-ahead. So boundaries are local minima with a two-sided depth
   (prominence) and segments are at least ``boundary_window + 1`` frames long.
 * **Key-frames.** ``z`` is ``c`` smoothed by a Gaussian of σ ``peak_sigma``. Frame d is a key-frame (a peak)
   when ``z[d]`` is the highest within ``± peak_window`` *inside its own segment* (strictly higher than the
@@ -25,8 +28,8 @@ value at a time. Everything is decided with a bounded look-ahead, in frame order
 
 Smoothing uses a truncated (±3σ) Gaussian renormalised at the ends of the sequence. A frame's key-frame
 decision needs ``z`` up to ``peak_window`` frames ahead and the boundaries up to there, so the latency from
-a consistency value to the last decision it affects is ``peak_window + max(r_z, boundary_window + r_y)``
-with ``r`` the smoothing radii (:attr:`StreamingSegmenter.latency`). The segmenter keeps the consistency and
+a consistency value to the last decision it affects is ``peak_window + max(r_z, L + r_y)`` with ``L`` the
+boundary look-ahead (``boundary_window``, twice that with a floor) and ``r`` the smoothing radii (:attr:`StreamingSegmenter.latency`). The segmenter keeps the consistency and
 its two smoothed copies as O(N) scalars; nothing per cell.
 
 The similarity matrix (:func:`appearance_similarity_matrix`) compares key-frames with every frame by the
@@ -56,6 +59,11 @@ class SegmentParams:
     max_gap: int | None
     seed: int
     boundary_depth_both: float | None = None
+    boundary_floor: float | None = None
+
+    @property
+    def boundary_lookahead(self) -> int:
+        return self.boundary_window * (1 if self.boundary_floor is None else 2)
 
     def __post_init__(self):
         if self.boundary_window < 1 or self.peak_window < 1:
@@ -66,6 +74,9 @@ class SegmentParams:
         if self.boundary_depth_both is not None and not 0 < self.boundary_depth_both <= self.boundary_depth:
             raise InputError(f"SegmentParams.boundary_depth_both: expected None or a value in (0, boundary_depth], "
                              f"got {self.boundary_depth_both}")
+        if self.boundary_floor is not None and not 0 <= self.boundary_floor < 1:
+            raise InputError(f"SegmentParams.boundary_floor: expected None or a value in [0, 1), got "
+                             f"{self.boundary_floor}")
         if self.boundary_sigma < 0 or self.peak_sigma < 0:
             raise InputError("SegmentParams: smoothing sigmas must be >= 0")
         if self.max_gap is not None and self.max_gap < 1:
@@ -131,7 +142,7 @@ class StreamingSegmenter:
     def __init__(self, params: SegmentParams):
         self.params = params
         self.latency = params.peak_window + max(_radius(params.peak_sigma),
-                                                params.boundary_window + _radius(params.boundary_sigma))
+                                                params.boundary_lookahead + _radius(params.boundary_sigma))
         self.consistency: list[float] = []
         self._y = _Smoother(params.boundary_sigma, self.consistency)
         self._z = _Smoother(params.peak_sigma, self.consistency)
@@ -184,12 +195,20 @@ class StreamingSegmenter:
         y = self._y.out
         window, depth = self.params.boundary_window, self.params.boundary_depth
         both = depth if self.params.boundary_depth_both is None else self.params.boundary_depth_both
-        while self._next_m + window < len(y):
+        floor, lookahead = self.params.boundary_floor, self.params.boundary_lookahead
+        while self._next_m + window < len(y) and (self._finished or self._next_m + lookahead < len(y)):
             m = self._next_m
             self._segment_max = max(self._segment_max, y[m - 1])  # over the segment's frames before m
             before = y[max(0, m - window):m]
             after = y[m + 1:m + window + 1]
-            sides = sorted((self._segment_max - y[m], max(after) - y[m])) if after else (0.0, 0.0)
+            floor_end = m
+            while (floor is not None and floor_end - m < window and floor_end + 1 < len(y)
+                   and y[floor_end + 1] <= y[m] + floor):
+                floor_end += 1
+            if floor_end - m < window // 2:  # a dip, not a floor
+                floor_end = m
+            rise = y[m + 1:floor_end + window + 1]
+            sides = sorted((self._segment_max - y[m], max(rise) - y[m])) if after else (0.0, 0.0)
             if (m - self.boundaries[-1] > window and y[m] < min(before) and y[m] <= min(after)
                     and sides[1] >= depth and sides[0] >= both):
                 self.boundaries.append(m)

@@ -63,9 +63,8 @@ def poses_from_xyz_quat(positions_xyz: np.ndarray, quat_wxyz: np.ndarray) -> np.
 
 
 def skew(v: np.ndarray) -> np.ndarray:
-    """Shape: ``(3,)`` -> ``(3, 3)`` cross-product matrix."""
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    """Shape: ``(3,)`` -> ``(3, 3)`` cross-product matrix (:func:`hat` of one vector)."""
+    return hat(v)
 
 
 def so3_exp(omega: np.ndarray) -> np.ndarray:
@@ -91,6 +90,47 @@ def so3_log(R: np.ndarray) -> np.ndarray:
         axis = (R[:, k] + np.eye(3)[k]) / np.sqrt(2 * (1 + R[k, k]))
         return theta * axis
     return theta / (2 * np.sin(theta)) * w
+
+
+def hat(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices. Shape: ``(..., 3)`` -> ``(..., 3, 3)``."""
+    v = np.asarray(v, float)
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
+
+
+def so3_exp_batch(rotvecs: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula, vectorised. Shape: ``(..., 3)`` -> ``(..., 3, 3)``."""
+    v = np.asarray(rotvecs, float)
+    theta = np.linalg.norm(v, axis=-1)[..., None, None]
+    small = theta < 1e-4
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    K = hat(v)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def so3_log_batch(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`so3_exp_batch` (angles in [0, pi]). Shape: ``(..., 3, 3)`` -> ``(..., 3)``."""
+    R = np.asarray(R, float)
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    sin = 0.5 * np.linalg.norm(w, axis=-1)
+    cos = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    theta = np.arctan2(sin, cos)
+    small = sin < 1e-8
+    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
+    out = scale[..., None] * w
+    wide = cos < -0.5
+    if np.any(wide):
+        # Beyond 120 degrees the antisymmetric part loses the axis; the quaternion keeps it.
+        q = quat_wxyz_from_matrix(R[wide])
+        vec_norm = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
+        out[wide] = 2.0 * np.arctan2(vec_norm, q[:, :1]) * q[:, 1:] / np.maximum(vec_norm, 1e-300)
+    return out
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:

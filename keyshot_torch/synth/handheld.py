@@ -29,8 +29,9 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import so3_exp_batch
 from .config import HandheldConfig
-from .trajectory import ContinuousTrajectory, cut_labels, so3_exp_batch
+from .trajectory import ContinuousTrajectory, cut_labels
 
 __all__ = ["ItemLike", "Step", "cut_labels", "default_script", "handheld_investigation", "parse_script"]
 

@@ -12,9 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, ShapeError
+from ..geometry import so3_exp_batch
 from ..types import ImuSamples, Trajectory
 from .config import ImuConfig
-from .trajectory import ContinuousTrajectory, so3_exp_batch
+from .trajectory import ContinuousTrajectory
 
 GRAVITY_WORLD = (0.0, 0.0, -9.81)
 

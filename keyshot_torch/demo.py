@@ -7,7 +7,7 @@ Steps (each writes one folder of ``out``; the page shows their pictures and tabl
 2. ``keyshot/``: the key-shot method on its cam0 (``keyshot video``: segments, key-shots, key-frames,
    revisits, ``report.html``) and ``score.txt``, its scores against the labels beside PySceneDetect and
    uniform sampling (``keyshot score``).
-3. ``euroc/`` and ``odometry/``: a EuRoC-like stereo-inertial world flying the real V1_01 trajectory, and the
+3. ``euroc/`` and ``odometry/``: a EuRoC-like stereo-inertial world flying 15 s of the real V1_01 trajectory, and the
    key-frame stereo odometry with the geometric selector and with ORB-SLAM3's rules (ATE, key-frames, time).
 4. ``policy/``: a short training of the learned policy with the geometric teacher
    (``configs/train/demo.yaml``), its ONNX export with the parity check, and ``capture/``: a live-capture replay
@@ -37,6 +37,7 @@ TRAIN_CONFIG = Path("configs/train/demo.yaml")
 ABLATION_CONFIG = Path("configs/ablation/demo_small.yaml")
 EUROC_CONFIG = Path("configs/synth/euroc_v101.yaml")
 EUROC_FRAMES = 300
+EUROC_START_S = 5.0  # V1_01's drone hovers for its first seconds
 SELECTORS = ("geometric", "orbslam3")
 EUROC_TRAJECTORIES = ("MH_01_easy.txt", "V1_01_easy_original.txt")
 
@@ -84,6 +85,7 @@ def _worlds(out: Path, progress: bool) -> tuple[Path, Path]:
     generate_world(handheld, out / "handheld", overwrite=True, progress=progress)
     with contextlib.chdir(PROJECT_ROOT):  # the EuRoC config names its ground truth relative to the project
         euroc = load_config(SynthConfig, _project_file(EUROC_CONFIG), frames=EUROC_FRAMES)
+        euroc = replace(euroc, euroc=replace(euroc.euroc, start_s=EUROC_START_S))
         generate_world(euroc, out / "euroc", overwrite=True, progress=progress)
     return out / "handheld", out / "euroc"
 

@@ -2,12 +2,13 @@
 
 (a) ``KeyShotPipeline`` fed ``--frames`` synthetic 512x384 frames (a large random texture panned, zoomed and
     cut to a new texture every 300 frames, so segments open and close): resident memory (RSS) every
-    ``--every`` frames, and its growth per 1000 frames after the first segment, against the per-frame records
-    the result keeps by design (motion, consistency, 6x6 scene histograms: about 1.2 KB per frame).
+    ``--every`` frames, and its growth per 1000 frames after frame 600 (a least-squares slope). The result keeps
+    per-frame records by design (motion, consistency, 6x6 scene histograms: about 1.4 KB a frame measured with
+    ``tracemalloc``); the rest of the slope is the allocator's.
 (b) ``VoxelMap`` with a point budget fed ``--keyframes`` dense views of a long textured wall (the camera moving
     along it): the point count and RSS per key-frame, with and without the budget.
 
-Both print a table and the ratio of the growth to the first measurement, in one run.
+Both print a table, in one run.
 
     .venv/bin/python benchmarks/bench_memory.py [--frames 3000] [--keyframes 120]
 """
@@ -108,11 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=3000)
     parser.add_argument("--every", type=int, default=300)
     parser.add_argument("--keyframes", type=int, default=120)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(args.threads)
     bench_pipeline(args.frames, args.every)
     bench_voxels(args.keyframes)
     return 0

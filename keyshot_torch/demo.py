@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import html
 import json
+import os
 import sys
 import time
 from dataclasses import replace
@@ -58,6 +59,17 @@ class _Steps:
         self.seconds[name] = time.perf_counter() - start
 
 
+@contextlib.contextmanager
+def _in_project():
+    """Run with the project root as working directory (its configs name files relative to it)."""
+    previous = os.getcwd()
+    os.chdir(PROJECT_ROOT)
+    try:
+        yield
+    finally:
+        os.chdir(previous)
+
+
 def _project_file(relative: Path) -> Path:
     path = PROJECT_ROOT / relative
     if not path.is_file():
@@ -83,7 +95,7 @@ def _worlds(out: Path, progress: bool) -> tuple[Path, Path]:
     handheld = load_config(SynthConfig)
     handheld = replace(handheld, rig=replace(handheld.rig, stereo=True))
     generate_world(handheld, out / "handheld", overwrite=True, progress=progress)
-    with contextlib.chdir(PROJECT_ROOT):  # the EuRoC config names its ground truth relative to the project
+    with _in_project():  # the EuRoC config names its ground truth relative to the project
         euroc = load_config(SynthConfig, _project_file(EUROC_CONFIG), frames=EUROC_FRAMES)
         euroc = replace(euroc, euroc=replace(euroc.euroc, start_s=EUROC_START_S))
         generate_world(euroc, out / "euroc", overwrite=True, progress=progress)
@@ -106,7 +118,7 @@ def _policy(out: Path, progress: bool) -> tuple[dict, str]:
     from export.__main__ import export_command
     from training.__main__ import train_command
 
-    with contextlib.chdir(PROJECT_ROOT):  # the training config names its synth configs relative to the project
+    with _in_project():  # the training config names its synth configs relative to the project
         metrics = train_command(_project_file(TRAIN_CONFIG), out / "policy", progress=progress,
                                 overrides={"data.cache_dir": str(out / "policy_cache")})
     exported = export_command(out / "policy" / "policy.pt", out / "policy" / "policy.onnx")
@@ -149,7 +161,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
                                                         keyframes_csv=out / "segment_keyframes.csv",
                                                         progress=progress)
     with steps("small ablation"):
-        with contextlib.chdir(PROJECT_ROOT):
+        with _in_project():
             results["ablation"] = ablate_command(_project_file(ABLATION_CONFIG), out / "ablation",
                                                  progress=progress)
     return _write_index(out, results, steps.seconds)

@@ -21,7 +21,7 @@ import torch
 from keyshot_torch.capture.session import CaptureSession, default_analytic
 from keyshot_torch.commands.capture import capture_command
 from keyshot_torch.config import load_config
-from keyshot_torch.errors import FormatError, InputError
+from keyshot_torch.errors import FormatError, InputError, ShapeError
 from keyshot_torch.policy.features import FEATURE_NAMES, POLICY_VERSION
 from keyshot_torch.policy.model import KeyframePolicyNet, StreamingPolicy
 from keyshot_torch.policy.runtime import OnnxPolicy, PolicyBundle, TorchPolicy, save_bundle
@@ -260,6 +260,23 @@ def test_missing_image_mid_stream_ends_cleanly_with_events_flushed(world, polici
     assert keyframes(events, "learned") == [0, 5, 10, 15, 20, 25]
     # flushed: the key-shot method's last segment closed at the last frame read
     assert max(e["end_frame"] for e in events if e["type"] == "keyshot") == 29
+    assert parse_lines(out.read_text()) == events
+
+
+def test_a_frame_the_session_cannot_process_ends_it_cleanly(world, policies, tmp_path, monkeypatch):
+    process = CaptureSession.process
+
+    def failing(self, frame, T_world_cam=None):
+        if frame.index == 12:
+            raise ShapeError(f"frame {frame.index}: expected a 160x120 image")
+        return process(self, frame, T_world_cam)
+
+    monkeypatch.setattr(CaptureSession, "process", failing)
+    out = tmp_path / "events.jsonl"
+    summary, events = run_capture(world / "mav0" / "cam0" / "data", policies["periodic"], out=out)
+    end = events[-1]
+    assert end["reason"] == "processing_error" and "frame 12: ShapeError" in end["detail"]
+    assert end["frames"] == 12 == summary["frames"] and keyframes(events, "learned") == [0, 5, 10]
     assert parse_lines(out.read_text()) == events
 
 

@@ -416,6 +416,9 @@ def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, 
     report = json.loads((out / "reconstruction.json").read_text())
     assert [k["frame_index"] for k in report["keyframes"]] == [1, 3] and summary["keyframes"] == 2
     assert report["poses"].startswith("tum (body)") and (out / "keep.txt").is_file()
+    # two key-frames cannot be aligned onto the truth: the run finishes, its accuracy only says why
+    assert list(report["accuracy"]) == ["note"] and "at least 3 key-frames" in report["accuracy"]["note"]
+    assert not any(key.startswith("accuracy_") for key in summary)
     full = json.loads((reconstruction[0] / "reconstruction.json").read_text())
     for key in ("new_points", "disparity_valid_fraction"):
         assert report["keyframes"][0][key] == full["keyframes"][1][key]

@@ -341,3 +341,6 @@ def test_cut_labels_keeps_the_first_frames_consistently(investigation):
     assert labels["revisits"][0] == revisit  # the input is not changed
     with pytest.raises(InputError, match="frames"):
         cut_labels(labels, 0)
+    in_view = [k % 3 or None for k in range(labels["frames"])]
+    rendered = cut_labels(dict(labels, item_in_view=in_view), 40)
+    assert rendered["item_in_view"] == in_view[:40] and rendered["frames"] == 40

@@ -208,7 +208,7 @@ class StreamingSegmenter:
             if floor_end - m < window // 2:  # a dip, not a floor
                 floor_end = m
             rise = y[m + 1:floor_end + window + 1]
-            sides = sorted((self._segment_max - y[m], max(rise) - y[m])) if after else (0.0, 0.0)
+            sides = sorted((self._segment_max - y[m], max(rise) - y[m]))
             if (m - self.boundaries[-1] > window and y[m] < min(before) and y[m] <= min(after)
                     and sides[1] >= depth and sides[0] >= both):
                 self.boundaries.append(m)

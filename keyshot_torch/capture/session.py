@@ -65,7 +65,7 @@ LEARNED = "learned"
 KEYSHOT = "keyshot"
 MONO_MAX_WIDTH = 800
 COMPONENTS = ("front_end", "learned", "analytic", "keyshot", "total")
-END_REASONS = ("end_of_stream", "max_frames", "truncated", "source_error", "interrupted")
+END_REASONS = ("end_of_stream", "max_frames", "truncated", "source_error", "processing_error", "interrupted")
 NO_IMU_NOTE = ("no IMU samples: the policy's IMU features are 0, so it decides from the 2D tracks alone "
                "(it has no counterpart of its teacher's IMU trigger)")
 

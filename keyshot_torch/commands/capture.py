@@ -14,7 +14,8 @@ a file written under a temporary name next to it and renamed when the session ha
 file is left (a crash removes it). The session always ends with a ``session_end`` event whose ``reason`` is
 ``end_of_stream``, ``max_frames``, ``truncated`` (a video that decoded fewer frames than its container declares),
 ``source_error`` (a frame that could not be read: a missing or unreadable image, a decoder error; ``detail``
-holds the error) or ``interrupted`` (Ctrl-C); what the selectors and the key-shot method held back is flushed
+holds the error), ``processing_error`` (a frame the session itself could not process, e.g. of another size than
+the ones before; ``detail`` names the frame and the error) or ``interrupted`` (Ctrl-C); what the selectors and the key-shot method held back is flushed
 before it. ``realtime`` paces the replay at the source's timestamps (frames are never dropped: a frame that
 arrives late is processed late and counted in ``late_frames``).
 
@@ -236,7 +237,11 @@ def capture_command(source: str | Path, policy_path: str | Path, analytic: str |
                     elif -wait > period_s:
                         late += 1
                 pose = opened.poses[frame.index] if opened.poses is not None else None
-                lines.emit(session.process(frame, pose))
+                try:
+                    lines.emit(session.process(frame, pose))
+                except (KeyshotError, cv2.error) as exc:
+                    reason, detail = "processing_error", f"frame {frame.index}: {type(exc).__name__}: {exc}"
+                    break
                 bar.update(1)
         except KeyboardInterrupt:
             reason, detail = "interrupted", "stopped by the user"

@@ -273,22 +273,23 @@ def _synthetic_accuracy(seq: EurocSequence, run: dict, cloud, mesh, aligned: boo
                         rectifier: StereoRectifier) -> dict | None:
     """Accuracy and completeness against the true geometry when ``seq`` is a synthetic world (else None);
     with poses other than the ground truth, after aligning the key-frame positions onto the true ones
-    (see :mod:`keyshot_torch.reconstruction.evaluate`)."""
+    (see :mod:`keyshot_torch.reconstruction.evaluate`). Scoring never fails a finished reconstruction: when it
+    cannot be done (no true pose at a key-frame, fewer than 3 key-frames to align) only a ``note`` says why."""
     if not (seq.root / "labels.json").is_file() or not (seq.root / "world").is_dir() or not len(cloud):
         return None
     from ..reconstruction.evaluate import align_to_truth, surface_scores
     from ..sources.synthetic import SyntheticSequence
 
-    world = SyntheticSequence(seq.root)
     used = [(k["frame_index"], k["t_ns"]) for k in run["keyframes"]]
     points, vertices, extra = cloud.positions_xyz, mesh.vertices_xyz, {}
-    if aligned:
-        true_poses, _ = _keyframe_poses(seq, used, None, True, "body", config, rectifier.rectified.left.T_body_cam)
-        try:
+    try:
+        world = SyntheticSequence(seq.root)
+        if aligned:
+            true_poses, _ = _keyframe_poses(seq, used, None, True, "body", config,
+                                            rectifier.rectified.left.T_body_cam)
             R, t, rmse = align_to_truth(run["camera_xyz"], true_poses[:, :3, 3])
-        except InputError as exc:
-            extra = {"note": f"cloud scored as given, not aligned ({exc})"}
-        else:
             points, vertices = points @ R.T + t, vertices @ R.T + t
             extra = {"keyframe_ate_rmse_m": rmse, "note": "cloud aligned by the SE(3) fit of the key-frame positions"}
-    return {**surface_scores(points, world, [i for i, _ in used], mesh_vertices_xyz=vertices), **extra}
+        return {**surface_scores(points, world, [i for i, _ in used], mesh_vertices_xyz=vertices), **extra}
+    except (InputError, FormatError) as exc:
+        return {"note": f"not scored against the true geometry: {exc}"}

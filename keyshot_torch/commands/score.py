@@ -107,12 +107,16 @@ def format_table(rows: list[ScoreRow], tolerance: int) -> str:
     return "\n".join(text) + f"\n(boundary tolerance {tolerance} frames, one-to-one matching)\n"
 
 
+def _coverage_line(run: KeyShotRun, labels: dict) -> str:
+    covered, stretches = keyshot_coverage(run.result.keyshots, labels)
+    return f"item stretches with a key-shot of ours: {covered} of {stretches}"
+
+
 def _footer(labels: dict, baselines: bool, run: KeyShotRun | None = None) -> str:
     counts = ", ".join(f"{rule}: {len(true_boundaries(labels, rule))}" for rule in rules_of(labels))
     lines = [f"labelled boundaries: {counts}; labelled revisits: {len(labels.get('revisits', []))}"]
     if run is not None:
-        covered, stretches = keyshot_coverage(run.result.keyshots, labels)
-        lines.append(f"item stretches with a key-shot of ours: {covered} of {stretches}")
+        lines.append(_coverage_line(run, labels))
     if baselines:
         from ..evaluation.scenedetect_baseline import describe_detector
 
@@ -137,9 +141,7 @@ def score_many_command(pairs: list[tuple[str | Path, str | Path]], tolerance: in
         run = read_keyshot_run(run_dir)
         rows = score_run(run, labels, tolerance, baselines)
         tables.append(rows)
-        covered, stretches = keyshot_coverage(run.result.keyshots, labels)
-        parts.append(f"{run_dir}\n" + format_table(rows, tolerance)
-                     + f"item stretches with a key-shot of ours: {covered} of {stretches}\n")
+        parts.append(f"{run_dir}\n" + format_table(rows, tolerance) + _coverage_line(run, labels) + "\n")
     if len(tables) > 1:
         parts.append(f"mean over {len(tables)} sequences\n" + format_table(mean_rows(tables), tolerance))
     return "\n".join(parts)

@@ -279,7 +279,8 @@ def room_bounds_enclosing(traj: ContinuousTrajectory, margin_m: float) -> tuple[
 def cut_labels(labels: dict, n_frames: int) -> dict:
     """Labels (``frames``, ``segments``, ``revisits``, see :mod:`.handheld`) of the first ``n_frames`` frames.
 
-    Segments and revisits that start later are dropped, the last ones shortened; other keys are kept.
+    Segments and revisits that start later are dropped, the last ones shortened, per-frame ``item_in_view``
+    cut to ``n_frames``; other keys are kept.
     """
     if not isinstance(n_frames, (int, np.integer)) or n_frames < 1:
         raise InputError(f"frames: expected a positive integer, got {n_frames!r}")
@@ -288,4 +289,7 @@ def cut_labels(labels: dict, n_frames: int) -> dict:
     def cut(entries):
         return [{**e, "end": min(e["end"], n - 1)} for e in entries if e["start"] < n]
 
-    return {**labels, "frames": n, "segments": cut(labels["segments"]), "revisits": cut(labels["revisits"])}
+    out = {**labels, "frames": n, "segments": cut(labels["segments"]), "revisits": cut(labels["revisits"])}
+    if "item_in_view" in labels:
+        out["item_in_view"] = list(labels["item_in_view"])[:n]
+    return out

@@ -193,7 +193,8 @@ def test_config_defaults_and_validation():
 def test_fast_cell_histograms_give_the_torch_layer_numbers(grid, size, bins):
     import torch
 
-    from keyshot_torch.appearance.histogram import CellHistograms, grid_hard_histogram
+    from keyshot_torch.appearance.cell_histograms import CellHistograms
+    from keyshot_torch.appearance.histogram import grid_hard_histogram
 
     rng = np.random.default_rng(3)
     gray = rng.integers(0, 256, size[::-1], dtype=np.uint8)

@@ -119,6 +119,20 @@ def test_streaming_equals_batch_and_latency_is_delta():
     assert len(stack._similarities) <= 2 * delta + 1  # the ring buffer stays bounded
 
 
+
+def test_delta_zero_returns_the_frame_to_frame_similarities_unchanged():
+    # a window of one frame: each frame's cells are tracked to themselves only, whatever the motion
+    rng = np.random.default_rng(1)
+    n, grid, size = 10, (8, 6), (160, 120)  # cells of 20 x 20 pixels
+    similarities = rng.uniform(0.3, 1.0, (n, grid[1], grid[0]))
+    shifts = np.stack([translation(40.0, 0.0)] * n)  # two cells a frame
+    np.testing.assert_array_equal(integrate_stack(similarities, shifts, size, 0, 1.0), similarities)
+    turns = np.stack([[[np.cos(a), -np.sin(a), 30.0], [np.sin(a), np.cos(a), -20.0]]
+                      for a in rng.uniform(-0.3, 0.3, n)])
+    measured = rng.random(n) > 0.5  # nor do unmeasured steps matter to a window of one frame
+    np.testing.assert_array_equal(integrate_stack(similarities, turns, size, 0, 1.0, measured), similarities)
+
+
 def test_single_frame_and_empty_input():
     one = integrate_stack(np.full((1, GRID[1], GRID[0]), 0.5), np.stack([translation(0, 0)]), SIZE, 4, 2.0)
     assert np.allclose(one, 0.5)

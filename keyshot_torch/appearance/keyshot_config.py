@@ -39,7 +39,8 @@ class KeyShotConfig:
         boundary_smoothing_s: extra Gaussian smoothing (σ, seconds) of the consistency before looking for
             boundaries; 0 uses the stack's output as it is (it is already a Gaussian integral).
         boundary_window_s: a boundary is the lowest consistency within ± this; so boundaries (and segments)
-            are at least this far apart. It is also the boundary decision's look-ahead.
+            are at least this far apart. The boundary decision looks this far ahead, twice as far with
+            ``boundary_floor`` set (the default).
         boundary_depth: a boundary's minimum must lie at least this far below the highest consistency on one
             side of it (the segment it closes, or the ``boundary_window_s`` after it) ...
         boundary_depth_both: ... and at least this far below both (None: ``boundary_depth``). In synthetic

@@ -4,7 +4,7 @@ Per frame: convert to gray and resize to the working size; estimate the motion f
 (:class:`~keyshot_torch.appearance.motion.MotionEstimator`); warp the previous frame onto the current one and
 take the per-cell histogram intersection over the pixels that came from inside the previous frame (the
 hard-binning numbers of :func:`~keyshot_torch.appearance.histogram.grid_similarity` with ``soft=False``,
-from :class:`~keyshot_torch.appearance.histogram.CellHistograms`, its numpy / OpenCV form); push that map into
+from :class:`~keyshot_torch.appearance.cell_histograms.CellHistograms`, its numpy / OpenCV form); push that map into
 the space-time stack (:class:`~keyshot_torch.appearance.stack.SpaceTimeStack`), whose consistency feeds the
 segmenter (:class:`~keyshot_torch.appearance.segment.StreamingSegmenter`); and update the scene models
 (:class:`~keyshot_torch.appearance.scene_model.SceneModels`) with the frame's 6 x 6 histograms.
@@ -15,8 +15,8 @@ Choices:
   integers, and the valid mask as the bilinear warp of an all-ones image with zero padding): the numbers of
   :func:`~keyshot_torch.appearance.warp.warp_previous` (kornia) to interpolation rounding, about ten times
   faster on a CPU. The kornia and torch layers stay the differentiable path for training; the streaming
-  path uses no torch: on a 32 x 24 grid of a 512 x 384 frame, per-call tensor overhead cost more than the
-  arithmetic.
+  path uses no torch (importing this module loads neither torch nor kornia): on a 32 x 24 grid of a
+  512 x 384 frame, per-call tensor overhead cost more than the arithmetic.
 * Streaming in two stages: :meth:`KeyShotPipeline.measure` (the gray conversion and the motion estimation,
   about half of the work) can run in a thread ahead of :meth:`KeyShotPipeline.process` (the rest), as
   `keyshot video` runs it; :meth:`~KeyShotPipeline.process` of an unmeasured frame does both.
@@ -47,7 +47,7 @@ from tqdm import tqdm
 from ..config import to_dict
 from ..errors import InputError, ShapeError
 from ..types import Frame
-from .histogram import CellHistograms
+from .cell_histograms import CellHistograms
 from .keyshot_config import KeyShotConfig
 from .motion import MotionEstimate, MotionEstimator
 from .result import KeyShotEvent, KeyShotResult
@@ -95,7 +95,7 @@ class WarpedCellSimilarity:
     integers) and the valid mask is the bilinear warp of an all-ones image with zero padding: the numbers of
     :func:`~keyshot_torch.appearance.warp.warp_previous` (kornia) to interpolation rounding. Only pixels whose
     mask value exceeds ``mask_threshold`` count, in both histograms, which are hard-binned by
-    :class:`~keyshot_torch.appearance.histogram.CellHistograms` (the numbers of
+    :class:`~keyshot_torch.appearance.cell_histograms.CellHistograms` (the numbers of
     :func:`~keyshot_torch.appearance.histogram.grid_similarity` with ``soft=False``).
 
     Args:

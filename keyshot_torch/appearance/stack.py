@@ -239,7 +239,12 @@ class SpaceTimeStack:
         self._similarities.append(similarity.ravel())
         self._motions.append(motion)
         self._measured.append(bool(measured))
-        latest = motion @ self._from_centre[-1] if len(self._from_centre) else np.eye(3)
+        if self._next < self._count:
+            latest = motion @ self._from_centre[-1]
+        else:  # all pushed frames are integrated (none yet, or δ = 0): the new one is the next centre
+            if len(self._from_centre):
+                self._from_centre = np.einsum("kij,jl->kil", self._from_centre, np.linalg.inv(motion))
+            latest = np.eye(3)
         self._from_centre = np.concatenate([self._from_centre, latest[None]])
         self._count += 1
         out = []
@@ -269,7 +274,7 @@ class SpaceTimeStack:
         weights = self.weights[lo - t + self.delta:hi - t + self.delta + 1]
         accumulated = accumulate(similarities, cells, weights, t - lo, measured, self.break_below)
         self._next = t + 1
-        if self._next < self._count:  # move the centre on to the next frame
+        if self._next < self._count:  # move the centre on to the next frame (push does it when it arrives)
             centre = self._next - self._first
             undo = np.linalg.inv(self._motions[centre])
             self._from_centre = np.einsum("kij,jl->kil", self._from_centre, undo)

@@ -11,7 +11,8 @@ leaves nothing behind):
 * ``report.html`` (:mod:`keyshot_torch.report.html`); ``keyshot_config.yaml``: the configuration used.
 
 Images come from the single decoding pass. Two threads run ahead of the analysis (both cores in use): one
-decodes, one converts the pipeline's copy to its working gray size and measures the motion. :class:`FrameKeeper` holds the last
+decodes, one converts the pipeline's copy to its working gray size and measures the motion; both stop, and
+the source is closed, as soon as the pass ends or fails. :class:`FrameKeeper` holds the last
 ``latency + margin`` frames, decoded (:class:`DecodedFrame`, JPEG-encoded only when one is written) while
 they fit in ``RAW_BUFFER_BYTES`` (2.8 MB a 720p frame), else encoded by the decoding thread (about 150 kB
 a 720p frame), and a sparse archive of thumbnails over the whole pass. The pipeline reports a key-frame
@@ -29,10 +30,10 @@ import shutil
 import threading
 import time
 from collections import OrderedDict
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import cv2
 import numpy as np
@@ -120,12 +121,15 @@ class DecodedFrame:
 
 
 class FrameKeeper:
-    """The last ``recent`` frames (JPEG bytes), and thumbnails of every ``stride``-th frame of the pass.
+    """The last ``recent`` frames, and thumbnails of every ``stride``-th frame of the pass.
 
-    Frames are :class:`EncodedFrame` s or :class:`DecodedFrame` s (whose bytes are made when asked for).
+    Frames are :class:`EncodedFrame` s (JPEG bytes) or :class:`DecodedFrame` s (the decoded image, whose JPEG
+    bytes are made when first asked for and then kept with it); :func:`run_pass` gives decoded ones while
+    ``recent`` of them fit in ``RAW_BUFFER_BYTES``, encoded ones otherwise.
 
-    Memory is bounded: ``recent`` JPEG frames plus at most ``archive_size`` thumbnails; the stride doubles
-    (dropping every other archived thumbnail) whenever the archive would grow beyond that.
+    Memory is bounded: ``recent`` frames (decoded, or about 150 kB each encoded at 720p) plus at most
+    ``archive_size`` thumbnails; the stride doubles (dropping every other archived thumbnail) whenever the
+    archive would grow beyond that.
     """
 
     def __init__(self, recent: int, archive_size: int = 512, stride: int = 1):
@@ -135,10 +139,10 @@ class FrameKeeper:
         self.recent = recent
         self.archive_size = archive_size
         self.stride = stride
-        self._frames: OrderedDict[int, EncodedFrame] = OrderedDict()
+        self._frames: OrderedDict[int, EncodedFrame | DecodedFrame] = OrderedDict()
         self._archive: dict[int, bytes] = {}
 
-    def add(self, frame: EncodedFrame) -> None:
+    def add(self, frame: EncodedFrame | DecodedFrame) -> None:
         self._frames[frame.index] = frame
         while len(self._frames) > self.recent:
             self._frames.popitem(last=False)
@@ -181,10 +185,20 @@ def opencv_threads(count: int):
         cv2.setNumThreads(previous)
 
 
-def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES) -> Iterator:
-    """Iterate ``items`` (e.g. decoded frames) produced in a background thread, at most ``depth`` ahead.
+def _close(iterator) -> None:
+    close = getattr(iterator, "close", None)
+    if close is not None:
+        close()
 
-    An exception of the source is raised in the consumer; leaving the loop early stops the thread.
+
+def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES, apply: Callable | None = None,
+             name: str = "keyshot-prefetch") -> Iterator:
+    """Iterate ``items`` (e.g. decoded frames), or ``apply(item)`` of each, produced in a background thread at
+    most ``depth`` ahead.
+
+    An exception of the source or of ``apply`` is raised in the consumer. Closing this iterator (use
+    ``contextlib.closing`` when leaving it early) returns once the thread has stopped, within one item, and
+    has closed its iterator of ``items`` (e.g. a video source's capture).
     """
     buffer: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
@@ -193,22 +207,26 @@ def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES) -> Iterator:
     def put(item) -> bool:
         while not stop.is_set():
             try:
-                buffer.put(item, timeout=0.1)
+                buffer.put(item, timeout=0.05)
                 return True
             except queue.Full:
                 continue
         return False
 
     def produce() -> None:
+        iterator = None
         try:
-            for item in items:
-                if not put(item):
+            iterator = iter(items)
+            for item in iterator:
+                if not put(item if apply is None else apply(item)):
                     return
             put(end)
         except BaseException as exc:  # handed to the consumer
             put(exc)
+        finally:
+            _close(iterator)
 
-    thread = threading.Thread(target=produce, name="keyshot-decode", daemon=True)
+    thread = threading.Thread(target=produce, name=name, daemon=True)
     thread.start()
     try:
         while True:
@@ -226,13 +244,17 @@ def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES) -> Iterator:
 def staged_frames(source: Iterable[Frame], keep=None, prepare=None) -> Iterator[tuple[object, Frame]]:
     """``(keep(frame), prepare(frame))`` pairs made ahead in two background threads: decoding and ``keep`` in
     one, ``prepare`` (e.g. a pipeline's first stage) in the other; ``keep`` None gives None, ``prepare`` None
-    passes the frame on. Two threads ahead of the consumer balance themselves over two cores, whether decoding
-    (a large video) or the analysis (a small one) is the heavier part.
+    passes the frame on (and needs no second thread). Two threads ahead of the consumer balance themselves over
+    two cores, whether decoding (a large video) or the analysis (a small one) is the heavier part.
+
+    Close the iterator when leaving it early (``with contextlib.closing(staged_frames(...))``): that stops
+    both threads and closes the source's iterator before ``close()`` returns.
     """
-    decoded = prefetch(((None if keep is None else keep(frame)), frame) for frame in source)
+    decoded = prefetch(source, apply=lambda frame: (None if keep is None else keep(frame), frame),
+                       name="keyshot-decode")
     if prepare is None:
         return decoded
-    return prefetch((kept, prepare(frame)) for kept, frame in decoded)
+    return prefetch(decoded, apply=lambda pair: (pair[0], prepare(pair[1])), name="keyshot-prepare")
 
 
 # ----------------------------------------------------------------------------------------- the pass
@@ -307,7 +329,7 @@ def run_pass(source, pipeline, run_dir: Path, progress: bool = True, prepare=Non
     unless ``latency + margin`` of them would exceed ``RAW_BUFFER_BYTES``: then the decoding thread encodes
     every frame (full size and thumbnail). The thumbnail archive takes every ``SPARSE_ARCHIVE_STRIDE``-th frame
     from the start when the pipeline exposes ``key_model_frames`` (it is only a fallback then), every frame
-    otherwise.
+    otherwise. Whether it returns or raises, the threads have stopped and the source is closed.
     """
     recent = int(pipeline.latency) + BUFFER_MARGIN
     reports_key_models = getattr(pipeline, "key_model_frames", None) is not None
@@ -322,8 +344,8 @@ def run_pass(source, pipeline, run_dir: Path, progress: bool = True, prepare=Non
             return DecodedFrame(frame)
         return encode_frame(frame)
 
-    frames = staged_frames(source, keep, prepare)
-    with tqdm(total=total, desc="keyshot video", unit="frame", disable=not progress) as bar, opencv_threads(1):
+    with opencv_threads(1), closing(staged_frames(source, keep, prepare)) as frames, \
+            tqdm(total=total, desc="keyshot video", unit="frame", disable=not progress) as bar:
         for encoded, frame in frames:
             keeper.add(encoded)
             collector.handle(pipeline.process(frame), pipeline)

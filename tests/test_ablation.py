@@ -2,8 +2,15 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
+import multiprocessing
+import os
 import shutil
+import signal
+import threading
+import time
+import typing
 from pathlib import Path
 
 import pytest
@@ -12,14 +19,17 @@ import yaml
 from keyshot_torch.commands.ablate import ablate_command
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation import ablation
+from keyshot_torch.evaluation.ablation_backends import Done, Failed, guarded, run_tasks
 from keyshot_torch.evaluation.ablation_config import (ablation_config_from_dict, expand_cells, load_ablation_config,
                                                       synth_config_dict)
-from keyshot_torch.evaluation.ablation_report import SLAM_COLUMNS, relative_changes, results_csv_text, slam_markdown
+from keyshot_torch.evaluation.ablation_report import (SLAM_COLUMNS, keyshot_markdown, relative_changes,
+                                                      results_csv_text, slam_markdown)
 
 from conftest import PROJECT_ROOT, shared_path
 
 MH01 = str(PROJECT_ROOT / "configs" / "synth" / "euroc_mh01.yaml")
 V101 = str(PROJECT_ROOT / "configs" / "synth" / "euroc_v101.yaml")
+MONO_HANDHELD = str(PROJECT_ROOT / "configs" / "synth" / "handheld.yaml")
 
 
 @pytest.fixture
@@ -52,12 +62,16 @@ def test_every_shipped_config_loads():
     shared_path("euroc_gt", "MH_01_easy.txt")
     counts = {}
     for path in sorted((PROJECT_ROOT / "configs" / "ablation").glob("*.yaml")):
-        if path.stem == "learned_vs_teacher" and not (PROJECT_ROOT / "out" / "policy_a" / "policy.onnx").exists():
-            continue
+        policies = [s["params"]["policy"] for s in yaml.safe_load(path.read_text()).get("selectors", [])
+                    if "policy" in s.get("params", {})]
+        if any(not (PROJECT_ROOT / policy).exists() for policy in policies):
+            continue  # a trained policy is needed (the config is rejected without it)
         counts[path.stem] = len(expand_cells(load_ablation_config(path)))
     assert counts["demo_small"] == 2
     assert counts["euroc_selectors"] == 4 * 2 * 2 * 2
     assert counts["keyshot_parts"] == 9 * 3
+    if "learned_vs_teacher" in counts:
+        assert counts["learned_vs_teacher"] == 4 * 2 * 2 * 2
 
 
 def test_bad_config_names_the_entry(stereo_handheld, tmp_path):
@@ -107,6 +121,8 @@ def test_relative_change_is_the_change_of_the_paired_means():
     text = slam_markdown(rows, "t", "orbslam3", seeds=1)
     assert "| geo | stereo | -25.0 % | +0.0 % | +0.0 % | +9.0 % | 2 |" in text
     assert "## Failed cells" in text and "orbslam3__c__seed0__stereo" in text
+    ate_table = text.split("## ATE RMSE [m]")[1].split("## ")[0]
+    assert "1 of the 8 values behind this table are missing" in ate_table  # 2 variants x 4 columns x 1 seed
 
 
 def test_results_csv_has_the_slam_columns_and_empty_missing_values():
@@ -165,6 +181,130 @@ def test_rerun_skips_finished_cells_and_retries_failed_ones(stereo_handheld, tmp
     assert sorted(calls[5:]) == ["interval__stereo_handheld__seed0__stereo", "interval__stereo_handheld__seed1__stereo"]
 
 
+def _keyshot_row(variant, sequence, seed, f1, views=True, status="ok"):
+    row = {"cell": f"{variant}__{sequence}__seed{seed}", "kind": "keyshot", "variant": variant,
+           "selector": "keyshot", "sequence": sequence, "seed": seed, "mode": None, "status": status}
+    if status == "ok":
+        row.update(items_precision=0.5, items_recall=0.5, items_f1=0.5, segments_f1=0.25, revisit_recall=1.0,
+                   keyframes=10)
+        if views:
+            row.update(views_precision=f1 + 0.1, views_recall=f1 - 0.1, views_f1=f1)
+    return row
+
+
+def test_keyshot_report_judges_by_views_and_falls_back_to_items():
+    rows = [_keyshot_row("a", "synth", 0, 0.8), _keyshot_row("a", "synth", 1, 0.6),
+            _keyshot_row("a", "real", 0, None, views=False), _keyshot_row("a", "real", 1, None, status="error")]
+    text = keyshot_markdown(rows, "t", seeds=2, tolerance=5)
+    assert "views P | views R | views F1 | items P" in text and "`views` (the rule the method is judged by)" in text
+    scores = text.split("## Scores")[1].split("## ")[0]
+    assert "| a | 0.800 | 0.600 | 0.700 | 0.500 |" in scores  # views P, R, F1 (mean of the synth seeds), items P
+    f1 = text.split("## Boundary F1 (views rule; items where the labels lack item_in_view) per sequence")[1]
+    f1 = f1.split("## ")[0]
+    assert "| variant | synth (views) | real (items) | mean |" in f1
+    assert "| a | 0.700 | 0.500* | 0.633 |" in f1  # real: items F1 of its only finished seed
+    assert "1 of the 4 values behind this table are missing" in f1
+
+
+@dataclasses.dataclass(frozen=True)
+class _Square:
+    crash: int = -1
+    interrupt: int = -1
+    sleep_s: float = 0.0
+
+
+def _square(args: tuple[int, _Square]) -> int:
+    i, how = args
+    if i == how.crash:
+        os._exit(3)  # the worker process dies
+    if i == how.interrupt:
+        raise KeyboardInterrupt
+    time.sleep(how.sleep_s)
+    return i * i
+
+
+def test_a_crashing_task_fails_alone_on_the_local_backend():
+    tasks = [(i, _Square(crash=1)) for i in range(6)]
+    outcomes = dict(run_tasks(_square, tasks, "local", workers=1))
+    assert sorted(outcomes) == list(range(6))
+    assert isinstance(outcomes.pop(1), Failed)
+    assert outcomes == {i: Done(i * i) for i in (0, 2, 3, 4, 5)}
+
+
+def test_an_interrupt_is_no_failure_and_stops_the_local_backend_at_once():
+    with pytest.raises(KeyboardInterrupt):
+        guarded(_square, (0, _Square(interrupt=0)))
+    started = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):  # raised in a worker
+        list(run_tasks(_square, [(0, _Square(interrupt=0, sleep_s=60)), (1, _Square(interrupt=0, sleep_s=60))],
+                       "local", workers=2))
+    timer = threading.Timer(4.0, os.kill, (os.getpid(), signal.SIGINT))  # Ctrl-C while the workers are busy
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            list(run_tasks(_square, [(i, _Square(sleep_s=60)) for i in range(3)], "local", workers=2))
+    finally:
+        timer.cancel()
+    deadline = time.perf_counter() + 10
+    while multiprocessing.active_children() and time.perf_counter() < deadline:
+        time.sleep(0.1)
+    assert not multiprocessing.active_children()
+    assert time.perf_counter() - started < 30  # not the 60 s the tasks would take
+
+
+def _with_default(cls, name: str, value):
+    """``cls`` with another default for its field ``name`` (as if its source had changed)."""
+    hint = typing.get_type_hints(cls)[name]
+    return dataclasses.make_dataclass(cls.__name__, [(name, hint, dataclasses.field(default=value))], bases=(cls,),
+                                      frozen=True)
+
+
+def test_a_changed_default_runs_the_cells_it_affects_again(stereo_handheld, tmp_path, monkeypatch):
+    import keyshot_torch.appearance.keyshot_config as keyshot_config
+    import keyshot_torch.odometry as odometry
+    import keyshot_torch.synth.config as synth_config
+    from keyshot_torch.selectors import SELECTORS
+
+    calls, worlds = [], []
+
+    def fake_world(task):
+        worlds.append(task.out)
+        Path(task.out).mkdir(parents=True)
+        (Path(task.out) / "summary.json").write_text("{}")
+        return task.out
+
+    def fake_cell(task):
+        calls.append(task.cell)
+        return {"frames": 10, "keyframes": 2}
+
+    monkeypatch.setattr(ablation, "generate_world_task", fake_world)
+    monkeypatch.setattr(ablation, "run_cell_task", fake_cell)
+    slam = ablation_config_from_dict({"kind": "slam", "sequences": [str(stereo_handheld)],
+                                      "selectors": ["interval", "orbslam3"]})
+
+    def cells_run(config, out):
+        before = len(calls)
+        run = ablation.run_ablation(config, tmp_path / out, backend="serial", progress=False)
+        assert run.workers == (1 if run.computed else 0)
+        return sorted(c.split("__")[0] for c in calls[before:])
+
+    assert cells_run(slam, "slam") == ["interval", "orbslam3"]
+    assert cells_run(slam, "slam") == []
+    interval_selector, interval_config = SELECTORS["interval"]
+    monkeypatch.setitem(SELECTORS, "interval", (interval_selector, _with_default(interval_config, "every_frames", 7)))
+    assert cells_run(slam, "slam") == ["interval"]
+    monkeypatch.setattr(odometry, "OdometryConfig", _with_default(odometry.OdometryConfig, "min_depth_m", 0.25))
+    assert cells_run(slam, "slam") == ["interval", "orbslam3"]
+
+    keyshot = ablation_config_from_dict({"kind": "keyshot", "sequences": [MONO_HANDHELD],
+                                         "variants": ["published", {"name": "short", "params": {"delta_s": 1.6}}]})
+    assert cells_run(keyshot, "keyshot") == ["published", "short"] and len(worlds) == 2
+    monkeypatch.setattr(keyshot_config, "KeyShotConfig", _with_default(keyshot_config.KeyShotConfig, "delta_s", 3.0))
+    assert cells_run(keyshot, "keyshot") == ["published"]  # "short" sets delta_s itself
+    monkeypatch.setattr(synth_config, "SynthConfig", _with_default(synth_config.SynthConfig, "frames", 30))
+    assert cells_run(keyshot, "keyshot") == ["published", "short"] and len(worlds) == 3  # a new world too
+
+
 # --------------------------------------------------------------------------------- end to end, real cells
 
 @pytest.fixture(scope="module")
@@ -188,8 +328,9 @@ def tiny_grid(tmp_path_factory):
     return path, root / "seed" / "cache"
 
 
-def _check_tiny_run(out: Path, summary: dict) -> None:
+def _check_tiny_run(out: Path, summary: dict, workers: int) -> None:
     assert (summary["cells"], summary["computed"], summary["failed"], summary["worlds_generated"]) == (3, 3, 1, 0)
+    assert summary["workers"] == workers
     with open(out / "results.csv") as f:
         rows = {row["variant"]: row for row in csv.DictReader(f)}
     assert rows["learned"]["status"] == "error" and "policy" in rows["learned"]["message"]
@@ -204,12 +345,28 @@ def _check_tiny_run(out: Path, summary: dict) -> None:
         assert (out / plot).stat().st_size > 1000
 
 
+def test_keyshot_cell_end_to_end_scores_every_rule_its_labels_support(tmp_path):
+    """200 frames (64 x 48) of a synthetic hand-held investigation: its labels carry item_in_view, so the cell
+    has views scores beside items and segments, and the report judges by views."""
+    world = tmp_path / "handheld.yaml"
+    world.write_text(yaml.safe_dump({"trajectory": "handheld", "rig": {"width": 64, "height": 48}}))
+    config = ablation_config_from_dict({"kind": "keyshot", "frames": 200, "sequences": [str(world)],
+                                        "variants": ["published"]})
+    out = tmp_path / "run"
+    (row,) = ablation.run_ablation(config, out, backend="serial", progress=False).rows
+    assert row["status"] == "ok" and row["frames"] == 200
+    for rule in ("views", "items", "segments"):
+        assert 0 <= row[f"{rule}_precision"] <= 1 and 0 <= row[f"{rule}_recall"] <= 1
+    assert "| variant | handheld (views) | mean |" in (out / "results.md").read_text()
+    assert (out / "f1_vs_keyframes.png").stat().st_size > 1000
+
+
 def test_local_backend_end_to_end(tiny_grid, tmp_path):
     config_path, cache = tiny_grid
     out = tmp_path / "local"
     shutil.copytree(cache, out / "cache")
     summary = ablate_command(config_path, out, backend="local", workers=2, progress=False)
-    _check_tiny_run(out, summary)
+    _check_tiny_run(out, summary, workers=2)
 
 
 def test_ray_backend_end_to_end(tiny_grid, tmp_path):
@@ -218,7 +375,7 @@ def test_ray_backend_end_to_end(tiny_grid, tmp_path):
     out = tmp_path / "ray"
     shutil.copytree(cache, out / "cache")
     summary = ablate_command(config_path, out, backend="ray", workers=1, progress=False)
-    _check_tiny_run(out, summary)
+    _check_tiny_run(out, summary, workers=1)
 
 
 def test_unknown_backend_is_an_input_error(tiny_grid, tmp_path):

@@ -8,7 +8,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..evaluation.ablation import RESULTS_CSV, RESULTS_MD, config_summary, run_ablation
-from ..evaluation.ablation_backends import default_workers
 from ..evaluation.ablation_config import load_ablation_config
 from ..evaluation.ablation_report import relative_changes
 
@@ -17,9 +16,11 @@ def ablate_command(config_path: str | Path, out_dir: str | Path, backend: str = 
                    ray_address: str | None = None, progress: bool = True) -> dict:
     """Run the grid of ``config_path`` into ``out_dir`` on ``backend`` (``local``, ``ray`` or ``serial``).
 
-    Returns a flat summary: the grid's shape, cells computed / skipped / failed, the output files, and for a
-    slam grid with a baseline the ATE and total-time change of every variant per mode
-    (``ate_change_pct_<variant>_<mode>``, ``time_change_pct_<variant>_<mode>``).
+    Returns a flat summary: the grid's shape, cells computed / skipped / failed, the backend and ``workers`` (the
+    most tasks it could run at once: 1 for serial, the worker processes for local, the cluster's CPUs for ray;
+    0 when every cell was finished already), the output files, and for a slam grid with a baseline the ATE and
+    total-time change of every variant per mode (``ate_change_pct_<variant>_<mode>``,
+    ``time_change_pct_<variant>_<mode>``).
 
     Raises:
         InputError / FormatError: a bad config (its file and entry named), backend or worker count.
@@ -31,7 +32,7 @@ def ablate_command(config_path: str | Path, out_dir: str | Path, backend: str = 
     summary = {"config": str(config_path), **config_summary(config), "cells": len(run.rows),
                "computed": run.computed, "skipped": run.skipped, "failed": failed,
                "worlds_generated": run.worlds_generated, "backend": backend,
-               "workers": workers or default_workers(), "seconds": round(run.seconds, 1),
+               "workers": run.workers, "seconds": round(run.seconds, 1),
                "results_csv": str(out_dir / RESULTS_CSV), "results_md": str(out_dir / RESULTS_MD)}
     if config.kind == "slam" and config.baseline is not None:
         summary["baseline"] = config.baseline

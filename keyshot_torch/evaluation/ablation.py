@@ -3,11 +3,12 @@
 Run folder ``DIR``:
 
 * ``cache/``: the synthetic worlds, generated on demand (one per sequence, seed and frame limit; the folder
-  name carries a hash of the exact SynthConfig) and reused by later runs;
+  name carries a hash of the resolved SynthConfig) and reused by later runs;
 * ``cells/<cell>.json``: one finished cell's row, written atomically (temporary name, then rename) as soon as
   the cell finishes. A rerun skips the cells whose file holds ``status: ok`` for the same definition (the row's
-  ``definition`` hash: variant, parameters, sequence, seed, mode, frames, odometry settings); failed cells and
-  cells whose definition changed run again;
+  ``definition`` hash: variant, sequence, seed, mode, frames, tolerance and the settings with every default
+  filled in, :func:`resolved_settings`, so a changed default runs the cells it affects again); failed cells and
+  cells whose definition changed run again. Changes of the code itself are not seen: remove ``cells/`` then;
 * ``runs/<cell>/``: a slam cell's odometry outputs (``trajectory.tum``, ``keyframes.tum``, ``keyframes.csv``,
   ``metrics.json``), which the plots read back;
 * ``results.csv``, ``results.md`` and the plots (:mod:`.ablation_report`), rewritten at the end of every run.
@@ -15,9 +16,10 @@ Run folder ``DIR``:
 Per cell, slam: :func:`~keyshot_torch.commands.odometry.run_odometry` and
 :func:`~keyshot_torch.commands.odometry.odometry_metrics` over the first ``frames`` frames, with the cell's seed
 as the odometry seed; keyshot: :func:`~keyshot_torch.appearance.pipeline.run_keyshot` at the sequence's frame
-rate, scored against its ``labels.json`` (boundary P/R/F1 by both rules of :mod:`.selection`, revisits). The seed
-of a synthetic sequence is the world's seed. A cell that raises is recorded with ``status: error`` and its
-message; the rest of the grid goes on.
+rate, scored against its ``labels.json``: boundary P/R/F1 by every rule of :mod:`.selection` the labels support
+(``views``, the rule the method is judged by, needs their per-frame ``item_in_view``; ``items``; ``segments``)
+and revisit P/R. The seed of a synthetic sequence is the world's seed. A cell that raises is recorded with
+``status: error`` and its message; the rest of the grid goes on.
 """
 from __future__ import annotations
 
@@ -25,15 +27,17 @@ import hashlib
 import json
 import os
 import time
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
+from ..config import from_dict, to_dict
 from ..errors import InputError
 from .ablation_backends import Done, check_backend, run_tasks
 from .ablation_config import AblationConfig, Cell, expand_cells, synth_config_dict
-from .ablation_report import KEYSHOT_RULES, keyshot_markdown, results_csv_text, slam_markdown, write_plots
+from .ablation_report import keyshot_markdown, results_csv_text, slam_markdown, write_plots
 
 CELLS_DIR = "cells"
 CACHE_DIR = "cache"
@@ -84,15 +88,23 @@ class CellTask:
     run_dir: str
 
 
-def world_folder(out_dir: Path, cell: Cell, frames: int | None) -> Path:
-    """Where the world of a synthetic cell's sequence and seed lives in the cache."""
+def _resolved_synth(cell: Cell, frames: int | None) -> dict:
+    """The SynthConfig of a synthetic cell's world, every default filled in, as plain values."""
+    from ..synth.config import SynthConfig
+
     synth = synth_config_dict(cell.sequence, cell.seed, frames)
-    return out_dir / CACHE_DIR / f"{cell.sequence.name}__seed{cell.seed}__{_digest(synth)}"
+    return to_dict(from_dict(SynthConfig, synth, where=f"{cell.name}: synth ({cell.sequence.path})"))
+
+
+def world_folder(out_dir: Path, cell: Cell, frames: int | None) -> Path:
+    """Where the world of a synthetic cell's sequence and seed lives in the cache (named by a hash of the
+    resolved SynthConfig, so a changed default generates the world again)."""
+    digest = _digest(_resolved_synth(cell, frames))
+    return out_dir / CACHE_DIR / f"{cell.sequence.name}__seed{cell.seed}__{digest}"
 
 
 def generate_world_task(task: WorldTask) -> str:
     """Worker: generate the world (atomically, by :func:`generate_world`) when the cache lacks it."""
-    from ..config import from_dict
     from ..synth.config import SynthConfig
     from ..synth.generate import generate_world
 
@@ -110,7 +122,6 @@ def run_cell_task(task: CellTask) -> dict:
 
 def _slam_cell(task: CellTask) -> dict:
     from ..commands.odometry import odometry_metrics, run_odometry, write_odometry
-    from ..config import from_dict
     from ..odometry import OdometryConfig
     from ..sources.euroc import EurocSequence
 
@@ -138,11 +149,10 @@ def _keyshot_cell(task: CellTask) -> dict:
 
     from ..appearance.keyshot_config import KeyShotConfig
     from ..appearance.pipeline import run_keyshot
-    from ..config import from_dict
     from ..sources.open import open_sequence
     from ..synth.trajectory import cut_labels
-    from .selection import (BOUNDARY_RULES, boundaries_of_segments, boundary_scores, load_labels,
-                            revisit_scores, true_boundaries)
+    from .selection import (boundaries_of_segments, boundary_scores, load_labels, revisit_scores, rules_of,
+                            true_boundaries)
 
     config = from_dict(KeyShotConfig, task.params, where=f"{task.cell}: params")
     source = open_sequence(task.sequence_path)
@@ -159,12 +169,8 @@ def _keyshot_cell(task: CellTask) -> dict:
     row = {"frames": result.frames, "keyframes": len(result.keyframes), "segments": len(result.segments),
            "loop_closures": len(result.loop_closures), "wall_s": wall_s,
            "ms_per_frame": 1e3 * wall_s / max(result.frames, 1)}
-    for rule in (r for r in KEYSHOT_RULES if r in BOUNDARY_RULES):
-        try:
-            truth = true_boundaries(labels, rule)
-        except InputError:  # labels without what the rule needs (e.g. item_in_view): no score for it
-            continue
-        precision, recall, f1 = boundary_scores(predicted, truth, task.tolerance)
+    for rule in rules_of(labels):  # views only when the labels carry item_in_view
+        precision, recall, f1 = boundary_scores(predicted, true_boundaries(labels, rule), task.tolerance)
         row.update({f"{rule}_precision": precision, f"{rule}_recall": recall, f"{rule}_f1": f1})
     row["revisit_precision"], row["revisit_recall"] = revisit_scores(result.loop_closures, labels)
     return row
@@ -181,13 +187,38 @@ class AblationRun:
     skipped: int
     worlds_generated: int
     seconds: float
+    workers: int  # the most tasks that could run at once (0 when nothing ran)
+
+
+def resolved_settings(config: AblationConfig, cell: Cell) -> dict:
+    """The settings a cell runs with, every default filled in, as plain values.
+
+    slam: the selector's config (after the mode's defaults of ``selector_params_for_mode``) and the
+    :class:`~keyshot_torch.odometry.OdometryConfig`; keyshot: the :class:`KeyShotConfig` (``fps`` as set; None
+    takes the sequence's rate); a synthetic sequence adds its :class:`~keyshot_torch.synth.config.SynthConfig`.
+    """
+    settings = {"synth": _resolved_synth(cell, config.frames)} if cell.sequence.synthetic else {}
+    if config.kind == "keyshot":
+        from ..appearance.keyshot_config import KeyShotConfig
+
+        settings["keyshot"] = to_dict(from_dict(KeyShotConfig, cell.variant.params, where=f"{cell.name}: params"))
+        return settings
+    from ..commands.odometry import selector_params_for_mode
+    from ..odometry import OdometryConfig
+    from ..selectors import SELECTORS
+
+    selector = cell.variant.selector
+    params = selector_params_for_mode(selector, cell.variant.params, cell.mode)
+    settings["selector"] = to_dict(from_dict(SELECTORS[selector][1], params, where=f"{cell.name}: params"))
+    settings["odometry"] = to_dict(from_dict(OdometryConfig, {**config.odometry, "mode": cell.mode,
+                                                              "seed": cell.seed}, where=f"{cell.name}: odometry"))
+    return settings
 
 
 def _identity(config: AblationConfig, cell: Cell) -> dict:
-    definition = {"kind": config.kind, "selector": cell.variant.selector, "params": cell.variant.params,
-                  "sequence": str(cell.sequence.path), "synth": cell.sequence.synth, "seed": cell.seed,
-                  "mode": cell.mode, "frames": config.frames, "odometry": config.odometry,
-                  "tolerance": config.tolerance}
+    definition = {"kind": config.kind, "selector": cell.variant.selector, "sequence": str(cell.sequence.path),
+                  "seed": cell.seed, "mode": cell.mode, "frames": config.frames, "tolerance": config.tolerance,
+                  "settings": resolved_settings(config, cell)}
     return {"cell": cell.name, "kind": config.kind, "variant": cell.variant.name, "selector": cell.variant.selector,
             "sequence": cell.sequence.name, "seed": cell.seed, "mode": cell.mode, "definition": _digest(definition)}
 
@@ -233,14 +264,17 @@ def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = "lo
                                                          str(cell.sequence.path), str(folder)))
     world_tasks = list(worlds.values())
     world_errors: dict[str, str] = {}
+    parallel = [0]  # the worker counts the backend reports
     with tqdm(total=len(world_tasks) + len(todo), desc=f"ablation {config.kind}", unit="task",
               disable=not progress) as bar:
         if world_tasks:
             bar.set_postfix_str("generating worlds")
-            for index, outcome in run_tasks(generate_world_task, world_tasks, backend, workers, ray_address):
-                if not isinstance(outcome, Done):
-                    world_errors[world_tasks[index].out] = f"world generation failed: {outcome.message}"
-                bar.update(1)
+            with closing(run_tasks(generate_world_task, world_tasks, backend, workers, ray_address,
+                                   parallel.append)) as outcomes:
+                for index, outcome in outcomes:
+                    if not isinstance(outcome, Done):
+                        world_errors[world_tasks[index].out] = f"world generation failed: {outcome.message}"
+                    bar.update(1)
         bar.set_postfix_str("running cells")
         tasks, task_rows = [], []
         for i in todo:
@@ -256,21 +290,22 @@ def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = "lo
                                   config.tolerance, str(run_dir)))
             task_rows.append((i, identity, run_dir))
         failures = 0
-        for index, outcome in run_tasks(run_cell_task, tasks, backend, workers, ray_address):
-            i, identity, run_dir = task_rows[index]
-            if isinstance(outcome, Done):
-                row = {**identity, "status": "ok", **outcome.value}
-                if config.kind == "slam":
-                    row["run_dir"] = run_dir.relative_to(out_dir).as_posix()
-            else:
-                failures += 1
-                row = {**identity, "status": "error", "message": outcome.message, "traceback": outcome.detail}
-            rows[i] = _record(out_dir, row)
-            bar.update(1)
-            bar.set_postfix(failed=failures)
+        with closing(run_tasks(run_cell_task, tasks, backend, workers, ray_address, parallel.append)) as outcomes:
+            for index, outcome in outcomes:
+                i, identity, run_dir = task_rows[index]
+                if isinstance(outcome, Done):
+                    row = {**identity, "status": "ok", **outcome.value}
+                    if config.kind == "slam":
+                        row["run_dir"] = run_dir.relative_to(out_dir).as_posix()
+                else:
+                    failures += 1
+                    row = {**identity, "status": "error", "message": outcome.message, "traceback": outcome.detail}
+                rows[i] = _record(out_dir, row)
+                bar.update(1)
+                bar.set_postfix(failed=failures)
     write_results(config, rows, out_dir)
     return AblationRun(rows, len(todo), len(cells) - len(todo), len(world_tasks) - len(world_errors),
-                       time.perf_counter() - started)
+                       time.perf_counter() - started, max(parallel))
 
 
 def _record(out_dir: Path, row: dict) -> dict:
@@ -299,5 +334,5 @@ def config_summary(config: AblationConfig) -> dict:
             "seeds": len(config.seeds), "modes": len(config.modes) or 1, "frames": config.frames or 0}
 
 
-__all__ = ["AblationRun", "CellTask", "WorldTask", "config_summary", "run_ablation", "run_cell_task",
-           "write_results"]
+__all__ = ["AblationRun", "CellTask", "WorldTask", "config_summary", "resolved_settings", "run_ablation",
+           "run_cell_task", "write_results"]

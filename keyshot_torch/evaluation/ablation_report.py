@@ -3,7 +3,12 @@
 Aggregation rules:
 
 * A table cell is the mean over the seeds of the finished (``status == "ok"``) cells that have the value; ``-``
-  when there is none, and a ``*`` when some seeds are missing (failed cells), counted below the table.
+  when there is none, and a ``*`` when some seeds are missing (failed cells); the missing values are counted
+  below the table.
+* Key-shot boundaries are judged by the ``views`` rule of :mod:`.selection` (where the rendered view leaves one
+  item and reaches the next); a cell whose labels lack the per-frame ``item_in_view`` that rule needs falls back
+  to ``items`` (where the item in focus changes). The per-sequence table and the F1 plot show that headline
+  score; the scores table shows every rule.
 * The change against the baseline (ORB-SLAM3's rules, the variant with selector ``orbslam3``, unless the config
   names another) is taken per mode over the cells both finished (same sequence, seed and mode), as the change of
   the mean: ``100 * (mean(variant) / mean(baseline) - 1)`` percent (a ratio of means, so a near-zero baseline
@@ -22,17 +27,18 @@ from typing import Iterable
 import numpy as np
 
 from ..report.figure import new_figure, save_png
+from .selection import BOUNDARY_RULES
 
 COMMON_COLUMNS = ("cell", "kind", "variant", "selector", "sequence", "seed", "mode", "status", "message",
                   "frames", "keyframes", "wall_s")
 SLAM_COLUMNS = COMMON_COLUMNS + ("tracking_failures", "ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m",
                                  "ate_keyframes_rmse_m", "front_end_ms_per_frame", "selector_ms_per_frame",
                                  "back_end_ms_per_frame", "total_ms_per_frame", "sequence_path", "run_dir")
-KEYSHOT_RULES = ("segments", "items", "views")
-KEYSHOT_COLUMNS = COMMON_COLUMNS + ("segments", "segments_precision", "segments_recall", "segments_f1",
-                                    "items_precision", "items_recall", "items_f1", "views_precision",
-                                    "views_recall", "views_f1", "revisit_precision",
-                                    "revisit_recall", "loop_closures", "ms_per_frame", "sequence_path")
+SCORES = {"precision": "P", "recall": "R", "f1": "F1"}  # a boundary rule's columns and their table labels
+KEYSHOT_COLUMNS = (COMMON_COLUMNS + ("segments",)
+                   + tuple(f"{rule}_{score}" for rule in BOUNDARY_RULES for score in SCORES)
+                   + ("revisit_precision", "revisit_recall", "loop_closures", "ms_per_frame", "sequence_path"))
+HEADLINE_RULE, FALLBACK_RULE = "views", "items"
 PAPER_NOTE = ("The geometric method's paper reports, against ORB-SLAM3's rules on EuRoC, about 26 % lower ATE "
               "(-26 %) for about 9 % more processing time (+9 %).")
 
@@ -104,22 +110,29 @@ def _md_table(header: list[str], lines: list[list[str]], text_columns: int = 1) 
     return "\n".join(out) + "\n"
 
 
-def _grid_table(rows: list[dict], columns: list[tuple], key, metric: str, digits: int,
-                variants: list[str], seeds: int) -> tuple[list[list[str]], bool]:
-    """Lines ``variant, value per column..., mean``; a column is a key tuple matched by ``key(row)``."""
-    lines, partial = [], False
+def _grid_table(rows: list[dict], columns: list, key, metric: str, digits: int,
+                variants: list[str], seeds: int) -> tuple[list[list[str]], int]:
+    """Lines ``variant, value per column..., mean`` and how many of the ``seeds`` values per table cell are
+    missing in all; a column is a key matched by ``key(row)``."""
+    lines, missing = [], 0
     for variant in variants:
         mine = [r for r in rows if r["variant"] == variant]
         cells, all_values = [], []
         for column in columns:
             values = [r.get(metric) for r in _ok(mine) if key(r) == column and r.get(metric) is not None]
             all_values += values
+            missing += max(seeds - len(values), 0)
             text = _format(_mean(values), digits)
-            if values and len(values) < seeds:
-                text, partial = text + "*", True
-            cells.append(text)
+            cells.append(text + "*" if values and len(values) < seeds else text)
         lines.append([variant, *cells, _format(_mean(all_values), digits)])
-    return lines, partial
+    return lines, missing
+
+
+def _missing_note(missing: int, variants: int, columns: int, seeds: int) -> str:
+    if not missing:
+        return ""
+    return (f"\n{missing} of the {variants * columns * seeds} values behind this table are missing (failed cells, or "
+            f"cells without the value): `*` marks a mean over fewer than {seeds} seed(s), `-` no value.\n")
 
 
 def slam_markdown(rows: list[dict], title: str, baseline: str | None, seeds: int) -> str:
@@ -134,8 +147,10 @@ def slam_markdown(rows: list[dict], title: str, baseline: str | None, seeds: int
     for name, metric, digits in (("ATE RMSE [m] (all frames, SE(3)-aligned)", "ate_rmse_m", 4),
                                  ("ATE RMSE of the key-frames [m]", "ate_keyframes_rmse_m", 4),
                                  ("Key-frames", "keyframes", 1)):
-        lines, _ = _grid_table(rows, columns, lambda r: (r["sequence"], r["mode"]), metric, digits, variants, seeds)
-        parts.append(f"## {name}\n\n" + _md_table(header, lines))
+        lines, missing = _grid_table(rows, columns, lambda r: (r["sequence"], r["mode"]), metric, digits, variants,
+                                     seeds)
+        parts.append(f"## {name}\n\n" + _md_table(header, lines)
+                     + _missing_note(missing, len(variants), len(columns), seeds))
     time_header = ["selector", *(f"{kind} {m}" for m in modes for kind in ("selector", "total"))]
     time_lines = []
     for variant in variants:
@@ -158,14 +173,33 @@ def slam_markdown(rows: list[dict], title: str, baseline: str | None, seeds: int
     return "\n".join(parts)
 
 
+def headline_rule(row: dict) -> str:
+    """The rule a keyshot row's boundaries are judged by (module docstring)."""
+    return HEADLINE_RULE if row.get(f"{HEADLINE_RULE}_f1") is not None else FALLBACK_RULE
+
+
+def with_headline(rows: list[dict]) -> list[dict]:
+    """Keyshot rows with ``boundary_rule`` and ``boundary_precision`` / ``_recall`` / ``_f1`` of that rule."""
+    scored = []
+    for row in rows:
+        rule = headline_rule(row)
+        scored.append({**row, "boundary_rule": rule, **{f"boundary_{s}": row.get(f"{rule}_{s}") for s in SCORES}})
+    return scored
+
+
+def _rules_used(rows: list[dict]) -> str:
+    used = {r["boundary_rule"] for r in _ok(rows) if r.get("boundary_f1") is not None}
+    return "/".join(rule for rule in BOUNDARY_RULES if rule in used) or HEADLINE_RULE
+
+
 def keyshot_markdown(rows: list[dict], title: str, seeds: int, tolerance: int) -> str:
-    """``results.md`` of a keyshot grid: scores per variant (means over sequences and seeds), F1 per sequence."""
+    """``results.md`` of a keyshot grid: scores per variant (means over sequences and seeds), and per sequence
+    the headline boundary F1 (module docstring) and the revisit recall."""
+    rows = with_headline(rows)
     variants = list(dict.fromkeys(r["variant"] for r in rows))
     failed = [r for r in rows if r.get("status") != "ok"]
-    metrics = [("segments_precision", "segments P"), ("segments_recall", "segments R"), ("segments_f1", "segments F1"),
-               ("items_precision", "items P"), ("items_recall", "items R"), ("items_f1", "items F1"),
-               ("views_f1", "views F1"),
-               ("revisit_precision", "revisit P"), ("revisit_recall", "revisit R")]
+    metrics = [(f"{rule}_{score}", f"{rule} {label}") for rule in BOUNDARY_RULES for score, label in SCORES.items()]
+    metrics += [("revisit_precision", "revisit P"), ("revisit_recall", "revisit R")]
     lines = []
     for variant in variants:
         mine = [r for r in _ok(rows) if r["variant"] == variant]
@@ -174,12 +208,19 @@ def keyshot_markdown(rows: list[dict], title: str, seeds: int, tolerance: int) -
                       _format(_mean([r.get("ms_per_frame") for r in mine]), 1), str(len(mine))])
     header = ["variant", *(label for _, label in metrics), "key-frames", "ms/frame", "cells"]
     parts = [f"# {title}\n", f"{len(rows)} cells ({len(rows) - len(failed)} finished, {len(failed)} failed); "
-             f"boundary tolerance {tolerance} frames; `segments`: every labelled segment start, `items`: where the "
-             "item in focus changes.\n", "## Scores (mean over sequences and seeds)\n\n" + _md_table(header, lines)]
+             f"boundary tolerance {tolerance} frames. Boundary rules: `views` (the rule the method is judged by): "
+             "where the rendered view leaves one item and reaches the next (needs the labels' per-frame "
+             "`item_in_view`; `items` stands in where they lack it); `items`: where the item in focus changes; "
+             "`segments`: every labelled segment start.\n",
+             "## Scores (mean over sequences and seeds)\n\n" + _md_table(header, lines)]
     sequences = list(dict.fromkeys(r["sequence"] for r in rows))
-    for metric, name in (("items_f1", "Boundary F1 (items rule)"), ("revisit_recall", "Revisit recall")):
-        grid, _ = _grid_table(rows, sequences, lambda r: r["sequence"], metric, 3, variants, seeds)
-        parts.append(f"## {name} per sequence\n\n" + _md_table(["variant", *sequences, "mean"], grid))
+    for metric, name, labels in (
+            ("boundary_f1", "Boundary F1 (views rule; items where the labels lack item_in_view)",
+             [f"{s} ({_rules_used([r for r in rows if r['sequence'] == s])})" for s in sequences]),
+            ("revisit_recall", "Revisit recall", sequences)):
+        grid, missing = _grid_table(rows, sequences, lambda r: r["sequence"], metric, 3, variants, seeds)
+        parts.append(f"## {name} per sequence\n\n" + _md_table(["variant", *labels, "mean"], grid)
+                     + _missing_note(missing, len(variants), len(sequences), seeds))
     parts.append(_failures(failed))
     return "\n".join(parts)
 
@@ -329,7 +370,9 @@ def write_plots(rows: list[dict], kind: str, out_dir: Path) -> list[str]:
                  (plot_slam_trajectories, (rows, out_dir), "trajectories.png"),
                  (plot_error_distribution, (rows, out_dir), "ate_cdf.png")]
     else:
-        plots = [(plot_metric_vs_keyframes, (rows, "items_f1", "boundary F1 (items)"), "f1_vs_keyframes.png"),
+        scored = with_headline(rows)
+        plots = [(plot_metric_vs_keyframes, (scored, "boundary_f1", f"boundary F1 ({_rules_used(scored)})"),
+                  "f1_vs_keyframes.png"),
                  (plot_metric_vs_keyframes, (rows, "revisit_recall", "revisit recall"), "recall_vs_keyframes.png")]
     for function, args, name in plots:
         if function(*args, out_dir / name) is not None:

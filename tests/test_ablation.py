@@ -68,7 +68,7 @@ def test_every_shipped_config_loads():
             continue  # a trained policy is needed (the config is rejected without it)
         counts[path.stem] = len(expand_cells(load_ablation_config(path)))
     assert counts["demo_small"] == 2
-    assert counts["euroc_selectors"] == 4 * 2 * 2 * 2
+    assert counts["euroc_selectors"] == 5 * 2 * 2 * 2
     assert counts["keyshot_parts"] == 9 * 3
     if "learned_vs_teacher" in counts:
         assert counts["learned_vs_teacher"] == 4 * 2 * 2 * 2

@@ -20,13 +20,13 @@ import csv
 import dataclasses
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import FormatError, InputError
+from ..sources.csvio import write_atomic
 from .result import KeyShotResult, LoopClosure, Segment
 
 KEYSHOTS_JSON = "keyshots.json"
@@ -75,16 +75,6 @@ def plain(value):
     return value
 
 
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _float_text(value: float) -> str:
     return repr(float(value))
 
@@ -122,9 +112,9 @@ def write_keyshot_run(result: KeyShotResult, out_dir: str | Path, *, input_path:
         "consistency": plain(np.asarray(result.consistency, dtype=float)),
     }
     text = json.dumps(document, indent=1, allow_nan=False)
-    _write_atomic(out_dir / KEYSHOTS_JSON, lambda p: p.write_text(text))
-    _write_atomic(out_dir / FRAMES_CSV, lambda p: _write_frames_csv(result, p))
-    _write_atomic(out_dir / SIMILARITY_NPZ, lambda p: _write_npz(result, p))
+    write_atomic(out_dir / KEYSHOTS_JSON, lambda p: p.write_text(text))
+    write_atomic(out_dir / FRAMES_CSV, lambda p: _write_frames_csv(result, p))
+    write_atomic(out_dir / SIMILARITY_NPZ, lambda p: _write_npz(result, p))
 
 
 def _write_npz(result: KeyShotResult, path: Path) -> None:

@@ -8,7 +8,6 @@ Outputs (written under temporary names, renamed when complete):
 from __future__ import annotations
 
 import csv
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ from ..config import load_yaml
 from ..errors import InputError
 from ..selectors import make_selector
 from ..selectors.base import Selector
+from ..sources.csvio import write_atomic
 from ..types import Decision, FrameObservation
 
 FRONT_ENDS = ("oracle", "stereo")
@@ -93,16 +93,13 @@ def run_selection(selector: Selector, observations: Iterator[FrameObservation], 
 
 
 def _write_csv_atomic(path: Path, header: list[str], rows: list[list]) -> None:
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
+    def write(tmp: Path) -> None:
         with open(tmp, "w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(header)
             writer.writerows(rows)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+
+    write_atomic(path, write)
 
 
 def write_selection(result: SelectionResult, selector: Selector, out_dir: str | Path) -> None:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from contextlib import closing
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ from tqdm import tqdm
 
 from ..config import from_dict, to_dict
 from ..errors import InputError
+from ..sources.csvio import write_text_atomic
 from .ablation_backends import Done, check_backend, run_tasks
 from .ablation_config import AblationConfig, Cell, expand_cells, synth_config_dict
 from .ablation_report import keyshot_markdown, results_csv_text, slam_markdown, write_plots
@@ -44,16 +44,6 @@ CACHE_DIR = "cache"
 RUNS_DIR = "runs"
 RESULTS_CSV = "results.csv"
 RESULTS_MD = "results.md"
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` under a temporary name in the same folder, then rename it into place."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _digest(data) -> str:
@@ -309,13 +299,13 @@ def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = "lo
 
 
 def _record(out_dir: Path, row: dict) -> dict:
-    write_atomic(out_dir / CELLS_DIR / f"{row['cell']}.json", json.dumps(row, indent=1, default=str) + "\n")
+    write_text_atomic(out_dir / CELLS_DIR / f"{row['cell']}.json", json.dumps(row, indent=1, default=str) + "\n")
     return row
 
 
 def write_results(config: AblationConfig, rows: list[dict], out_dir: Path) -> list[str]:
     """``results.csv``, ``results.md`` and the plots of ``rows``; returns the plot file names."""
-    write_atomic(out_dir / RESULTS_CSV, results_csv_text(rows, config.kind))
+    write_text_atomic(out_dir / RESULTS_CSV, results_csv_text(rows, config.kind))
     title = f"Ablation {config.source.stem if config.source else ''} ({config.kind})".replace("  ", " ")
     if config.kind == "slam":
         text = slam_markdown(rows, title, config.baseline, len(config.seeds))
@@ -324,7 +314,7 @@ def write_results(config: AblationConfig, rows: list[dict], out_dir: Path) -> li
     plots = write_plots(rows, config.kind, out_dir)
     if plots:
         text += "\n## Plots\n\n" + "\n".join(f"![{name}]({name})" for name in plots) + "\n"
-    write_atomic(out_dir / RESULTS_MD, text)
+    write_text_atomic(out_dir / RESULTS_MD, text)
     return plots
 
 

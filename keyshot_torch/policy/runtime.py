@@ -15,7 +15,6 @@ build's raise :class:`InputError` naming the file and the difference.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 
 from ..errors import FormatError, InputError, ShapeError
+from ..sources.csvio import write_atomic
 from .features import FEATURE_NAMES, POLICY_VERSION
 from .model import KeyframePolicyNet, StreamingPolicy
 
@@ -93,14 +93,7 @@ class PolicyBundle:
 
 def save_bundle(bundle: PolicyBundle, path: str | Path) -> Path:
     """Write a policy file atomically (temporary name, then rename)."""
-    path = Path(path)
-    staging = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(bundle.to_dict(), staging)
-        staging.replace(path)
-    finally:
-        staging.unlink(missing_ok=True)
-    return path
+    return write_atomic(path, lambda tmp: torch.save(bundle.to_dict(), tmp))
 
 
 def read_bundle(path: str | Path, check: bool = True) -> PolicyBundle:

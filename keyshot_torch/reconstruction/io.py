@@ -12,12 +12,12 @@ header, the line.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import FormatError, InputError
+from ..sources.csvio import write_atomic
 from .dense import PointCloud
 from .surface import TriangleMesh
 
@@ -53,17 +53,13 @@ def _header(table: np.ndarray, faces: int | None, ascii: bool) -> bytes:
     return ("\n".join(lines + ["end_header"]) + "\n").encode("ascii")
 
 
-def _write_atomic(path: Path, chunks) -> None:
-    if not path.parent.is_dir():
-        raise InputError(f"{path}: parent folder {path.parent} does not exist")
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
+def _write_chunks(path: Path, chunks) -> None:
+    def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
             for chunk in chunks:
                 f.write(chunk)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+
+    write_atomic(path, write)
 
 
 def _rows_ascii(table: np.ndarray) -> bytes:
@@ -83,7 +79,7 @@ def write_points_ply(path: str | Path, cloud: PointCloud, ascii: bool = False, d
     """Write a coloured cloud with normals as PLY (atomic)."""
     table = _vertex_table(cloud.positions_xyz, cloud.normals_xyz, cloud.colors_rgb, double)
     body = _rows_ascii(table) if ascii else table.tobytes()
-    _write_atomic(Path(path), [_header(table, None, ascii), body])
+    _write_chunks(Path(path), [_header(table, None, ascii), body])
 
 
 def write_mesh_ply(path: str | Path, mesh: TriangleMesh, ascii: bool = False, double: bool = False) -> None:
@@ -94,7 +90,7 @@ def write_mesh_ply(path: str | Path, mesh: TriangleMesh, ascii: bool = False, do
         body = [_rows_ascii(table), faces]
     else:
         body = [table.tobytes(), _faces_table(mesh.triangles).tobytes()]
-    _write_atomic(Path(path), [_header(table, len(mesh.triangles), ascii), *body])
+    _write_chunks(Path(path), [_header(table, len(mesh.triangles), ascii), *body])
 
 
 # --------------------------------------------------------------------------------------------------- reading

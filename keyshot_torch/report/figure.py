@@ -5,9 +5,10 @@ here, inside the functions, when a picture is actually drawn (no side effects at
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from ..sources.csvio import write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -25,11 +26,4 @@ def new_figure(width_in: float, height_in: float, dpi: int = 100) -> "Figure":
 
 def save_png(figure: "Figure", path: str | Path) -> Path:
     """Write ``figure`` as PNG under a temporary name, then rename it to ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        figure.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_atomic(path, lambda tmp: figure.savefig(tmp, format="png"))

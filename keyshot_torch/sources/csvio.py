@@ -156,14 +156,21 @@ def unit_quaternions(path: Path, quats: np.ndarray, lines: list[int] | np.ndarra
     return quats / norms[:, None]
 
 
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to a temporary sibling and rename it over ``path`` (no half-written files)."""
+def write_atomic(path: str | Path, write) -> Path:
+    """Call ``write(tmp)`` on a temporary sibling of ``path``, then rename it over ``path``: no half-written
+    file is ever seen at ``path``, and the temporary is removed when ``write`` fails."""
     path = Path(path)
     if not path.parent.is_dir():
         raise InputError(f"{path}: parent folder {path.parent} does not exist")
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     try:
-        tmp.write_text(text, encoding="utf-8")
+        write(tmp)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` with :func:`write_atomic`."""
+    write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))

@@ -405,3 +405,32 @@ def test_malformed_yaml_names_the_key(broken):
     imu_yaml.write_text(imu_yaml.read_text().replace("gyroscope_random_walk", "gyro_walk"))
     with pytest.raises(FormatError, match="missing key 'gyroscope_random_walk'"):
         EurocSequence(broken)
+
+
+def test_atomic_writes_and_staged_directories(tmp_path):
+    from keyshot_torch.sources.csvio import staged_directory, write_atomic
+
+    def half_then_fail(tmp):
+        tmp.write_text("half")
+        raise RuntimeError("boom")
+
+    target = tmp_path / "a.txt"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        write_atomic(target, half_then_fail)
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+    assert write_atomic(target, lambda tmp: tmp.write_text("new")) == target and target.read_text() == "new"
+    with pytest.raises(InputError, match="parent folder"):
+        write_atomic(tmp_path / "missing" / "b.txt", lambda tmp: tmp.write_text("x"))
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    with pytest.raises(RuntimeError):
+        with staged_directory(out) as staging:
+            (staging / "new.txt").write_text("new")
+            raise RuntimeError("boom")
+    assert sorted(p.name for p in out.iterdir()) == ["old.txt"] and len(list(tmp_path.iterdir())) == 2
+    with staged_directory(out) as staging:
+        (staging / "new.txt").write_text("new")
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt"] and len(list(tmp_path.iterdir())) == 2

@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -40,6 +38,7 @@ from keyshot_torch.config import from_dict, load_yaml, save_config
 from keyshot_torch.errors import InputError, KeyshotError
 from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import save_bundle
+from keyshot_torch.sources.csvio import staged_directory
 
 from .config import TrainConfig, config_hash
 from .datamodule import LabelledSequence, PolicyDataModule, segment_examples
@@ -236,19 +235,8 @@ def train_command(config_path: str | Path | None, out_dir: str | Path, progress:
     Returns the metrics (also written to ``out_dir/metrics.json``).
     """
     config = load_train_config(config_path, overrides)
-    out_dir = Path(out_dir)
-    staging = out_dir.with_name(f"{out_dir.name}.tmp-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    try:
-        metrics = train(config, staging, progress)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        staging.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    return metrics
+    with staged_directory(out_dir) as staging:
+        return train(config, staging, progress)
 
 
 def _parse_overrides(items: list[str]) -> dict:

@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
+from contextlib import contextmanager
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -169,6 +172,24 @@ def write_atomic(path: str | Path, write) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+@contextmanager
+def staged_directory(out_dir: str | Path) -> Iterator[Path]:
+    """Yield an empty temporary sibling of ``out_dir`` to fill; when the block succeeds it replaces ``out_dir``
+    (an existing one is removed first), when it fails it is removed: ``out_dir`` is never half-written."""
+    out_dir = Path(out_dir)
+    staging = out_dir.with_name(f"{out_dir.name}.tmp-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        staging.mkdir(parents=True)
+        yield staging
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        staging.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

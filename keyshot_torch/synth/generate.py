@@ -16,8 +16,6 @@ The same config (seed included) gives the same bytes.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +25,7 @@ from tqdm import tqdm
 
 from ..config import save_config
 from ..errors import InputError
+from ..sources.csvio import staged_directory
 from ..sources.euroc_writer import EurocWriter
 from ..types import Camera, Trajectory
 from .config import SynthConfig
@@ -197,10 +196,7 @@ def generate_world(config: SynthConfig, out_dir: str | Path, *, config_path: str
                                          for s in np.random.SeedSequence([config.seed, 1]).spawn(3))
     landmarks = sample_landmarks(world.scene, config.scene.landmarks_per_m2, config.scene.max_landmarks,
                                  rng_landmarks)
-    staging = out_dir.with_name(f"{out_dir.name}.tmp-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    try:
-        staging.mkdir(parents=True)
+    with staged_directory(out_dir) as staging:
         with EurocWriter(staging) as writer:
             for name, camera in (("cam0", world.cam0), ("cam1", world.cam1)):
                 if camera is not None:
@@ -237,10 +233,4 @@ def generate_world(config: SynthConfig, out_dir: str | Path, *, config_path: str
         }
         deterministic = {k: v for k, v in summary.items() if k not in ("out", "render_fps", "seconds")}
         (staging / "summary.json").write_text(json.dumps(deterministic, indent=1))
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        staging.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return summary

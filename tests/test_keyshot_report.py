@@ -251,7 +251,7 @@ def test_video_run_writes_every_output_with_the_right_images(tmp_path):
     run = read_keyshot_run(out)
     assert run.result.keyshots == (5, 15, 25, 35, 44)
     assert run.keyshot_images[4] == out / "keyshots" / "segment_004_frame_00044.jpg"
-    assert not list(tmp_path.glob(".run.*"))
+    assert not list(tmp_path.glob("run.*"))  # neither the staging folder nor the replaced one
 
 
 def test_video_run_failure_leaves_nothing(tmp_path):

@@ -24,7 +24,6 @@ the key model is stored if the pipeline exposes ``key_model_frames``, else the n
 """
 from __future__ import annotations
 
-import os
 import queue
 import shutil
 import threading
@@ -46,6 +45,7 @@ from ..config import load_config, save_config
 from ..errors import InputError
 from ..report.html import REPORT_HTML, write_report
 from ..report.plots import write_plots
+from ..sources.csvio import staged_directory
 from ..sources.open import open_sequence
 from ..types import Frame
 
@@ -390,16 +390,6 @@ def _prepare_out(out_dir: Path, overwrite: bool) -> None:
             raise InputError(f"{out_dir}: folder exists and is not empty (choose another --out or overwrite it)")
 
 
-def _publish(tmp: Path, out_dir: Path) -> None:
-    old = None
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-        out_dir.rename(old)
-    tmp.rename(out_dir)
-    if old is not None:
-        shutil.rmtree(old)
-
-
 def keyshot_pipeline_for(source, config=None):
     """``(pipeline, prepare)``: the streaming key-shot pipeline at the source's frame rate (unless the config
     fixes one), and its first stage (:meth:`~keyshot_torch.appearance.pipeline.KeyShotPipeline.measure`: the
@@ -443,11 +433,7 @@ def write_video_run(source, pipeline, out_dir: str | Path, *, input_path: str | 
     """
     out_dir = Path(out_dir)
     _prepare_out(out_dir, overwrite)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with staged_directory(out_dir) as tmp:
         result, collector, seconds = run_pass(source, pipeline, tmp, progress, prepare)
         keyshot_images, thumbnails, stored_as = _finish_images(result, collector)
         source_summary = source.summary()
@@ -473,10 +459,6 @@ def write_video_run(source, pipeline, out_dir: str | Path, *, input_path: str | 
         parameters = plain(result.parameters) or (plain(config) if config is not None else {})
         parameters_text = yaml.safe_dump(parameters, sort_keys=False) if parameters else ""
         write_report(tmp, result, summary, plots, keyshot_images, thumbnails, stored_as, parameters_text)
-        _publish(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     summary["keyshot_frames"] = ", ".join(map(str, result.keyshots))
     summary["out"] = str(out_dir)
     summary["report"] = str(out_dir / REPORT_HTML)

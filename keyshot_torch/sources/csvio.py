@@ -177,16 +177,21 @@ def write_atomic(path: str | Path, write) -> Path:
 @contextmanager
 def staged_directory(out_dir: str | Path) -> Iterator[Path]:
     """Yield an empty temporary sibling of ``out_dir`` to fill; when the block succeeds it replaces ``out_dir``
-    (an existing one is removed first), when it fails it is removed: ``out_dir`` is never half-written."""
+    (an existing one is renamed aside first and removed last), when it fails it is removed: ``out_dir`` is never
+    half-written."""
     out_dir = Path(out_dir)
     staging = out_dir.with_name(f"{out_dir.name}.tmp-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
     try:
         staging.mkdir(parents=True)
         yield staging
+        old = None
         if out_dir.exists():
-            shutil.rmtree(out_dir)
+            old = out_dir.with_name(f"{out_dir.name}.old-{os.getpid()}")
+            out_dir.rename(old)
         staging.rename(out_dir)
+        if old is not None:
+            shutil.rmtree(old)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

@@ -408,7 +408,7 @@ def test_malformed_yaml_names_the_key(broken):
 
 
 def test_atomic_writes_and_staged_directories(tmp_path):
-    from keyshot_torch.sources.csvio import staged_directory, write_atomic
+    from keyshot_torch.sources.csvio import staged_directory, staged_files, write_atomic
 
     def half_then_fail(tmp):
         tmp.write_text("half")
@@ -434,3 +434,17 @@ def test_atomic_writes_and_staged_directories(tmp_path):
     with staged_directory(out) as staging:
         (staging / "new.txt").write_text("new")
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"] and len(list(tmp_path.iterdir())) == 2
+
+    # staged_files merges into a folder: other files stay, nothing appears when the block fails
+    with pytest.raises(RuntimeError):
+        with staged_files(out) as staging:
+            (staging / "extra.txt").write_text("extra")
+            raise RuntimeError("boom")
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt"] and len(list(tmp_path.iterdir())) == 2
+    with staged_files(out) as staging:
+        (staging / "extra.txt").write_text("extra")
+    assert sorted(p.name for p in out.iterdir()) == ["extra.txt", "new.txt"] and len(list(tmp_path.iterdir())) == 2
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        with staged_files(tmp_path / "file"):
+            pass

@@ -23,9 +23,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 from tqdm import tqdm
@@ -39,6 +36,7 @@ from ..odometry import OdometryConfig, OdometryResult, StereoOdometry
 from ..odometry.backend import ImuModel
 from ..odometry.config import MODES
 from ..selectors import make_selector
+from ..sources.csvio import staged_files
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..types import Trajectory
 
@@ -135,11 +133,7 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
 def write_odometry(result: OdometryResult, metrics: dict, plot: tuple | None, out_dir: str | Path) -> Path:
     """Write the outputs (module docstring) into ``out_dir``, every file complete before any appears."""
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"{out_dir}: exists and is not a folder")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
+    with staged_files(out_dir) as staging:
         write_tum(staging / "trajectory.tum", result.trajectory)
         write_tum(staging / "keyframes.tum", result.keyframe_trajectory)
         text = io.StringIO()
@@ -150,10 +144,6 @@ def write_odometry(result: OdometryResult, metrics: dict, plot: tuple | None, ou
         (staging / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
         if plot is not None:
             plot_trajectories(*plot, staging / "trajectory.png")
-        for path in sorted(staging.iterdir()):
-            os.replace(path, out_dir / path.name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     return out_dir
 
 

@@ -23,8 +23,6 @@ to ``out_dir`` and moved into it at the end, so a failed run leaves nothing half
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 from pathlib import Path
 from typing import Literal
@@ -45,8 +43,6 @@ from ..reconstruction.io import write_mesh_ply, write_points_ply
 from ..reconstruction.render import save_reconstruction_png
 from ..reconstruction.surface import reconstruct_surface
 from ..reconstruction.voxel import VoxelMap
-
-OUTPUTS = ("points.ply", "mesh.ply", "reconstruction.json", "reconstruction.png")
 
 
 def read_keyframes_csv(path: str | Path, sequence: EurocSequence) -> list[tuple[int, int]]:
@@ -144,17 +140,6 @@ def _open_stereo(sequence_path) -> EurocSequence:
     return sequence
 
 
-def _move_outputs(tmp: Path, out_dir: Path) -> None:
-    if not out_dir.exists():
-        os.replace(tmp, out_dir)
-        return
-    if not out_dir.is_dir():
-        raise InputError(f"{out_dir}: exists and is not a folder")
-    for name in OUTPUTS:
-        os.replace(tmp / name, out_dir / name)
-    tmp.rmdir()
-
-
 def integrate_keyframes(seq: EurocSequence, rectifier: StereoRectifier, keyframes: list[tuple[int, int]],
                         T_world_rect: np.ndarray, config: ReconstructionConfig, progress: bool = True) -> dict:
     """Dense points of every key-frame merged into one :class:`VoxelMap`.
@@ -231,10 +216,7 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
     timings["surface"] = time.perf_counter() - clock
     accuracy = _synthetic_accuracy(seq, run, cloud, mesh, poses_tum is not None, config, rectifier)
 
-    tmp = out_dir.parent / f".{out_dir.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with csvio.staged_files(out_dir) as tmp:
         clock = time.perf_counter()
         write_points_ply(tmp / "points.ply", cloud)
         write_mesh_ply(tmp / "mesh.ply", mesh)
@@ -259,9 +241,6 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
             "config": to_dict(config),
         }
         csvio.write_text_atomic(tmp / "reconstruction.json", json.dumps(report, indent=1) + "\n")
-        _move_outputs(tmp, out_dir)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return {"out": str(out_dir), "poses": pose_source, "keyframes": report["keyframes_used"],
             "skipped": len(run["skipped"]), "points_without_merging": report["points_without_merging"],
             "points_merged": len(voxel_map), "points": len(cloud), "mesh_triangles": len(mesh.triangles),

@@ -197,6 +197,26 @@ def staged_directory(out_dir: str | Path) -> Iterator[Path]:
         raise
 
 
+@contextmanager
+def staged_files(out_dir: str | Path) -> Iterator[Path]:
+    """Yield a temporary folder beside ``out_dir`` to write files into; when the block succeeds each of them is
+    moved into ``out_dir`` (created when missing; other files there are kept), so every output appears whole.
+    The temporary folder is always removed."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder")
+    staging = out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        yield staging
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for path in sorted(staging.iterdir()):
+            os.replace(path, out_dir / path.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` with :func:`write_atomic`."""
     write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))

@@ -32,6 +32,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .errors import InputError
+from .report.html import href, summary_table
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 TRAIN_CONFIG = Path("configs/train/demo.yaml")
@@ -182,15 +183,15 @@ def _fmt(value) -> str:
 
 
 def _summary(summary: dict) -> str:
-    return _table([[k, v] for k, v in summary.items() if not isinstance(v, (dict, list))], ["", ""])
+    return summary_table({k: v for k, v in summary.items() if not isinstance(v, (dict, list))})
 
 
 def _link(path: str, text: str | None = None) -> str:
-    return f'<a href="{html.escape(path)}">{html.escape(text or path)}</a>'
+    return f'<a href="{href(path)}">{html.escape(text or path)}</a>'
 
 
 def _img(path: str, width: int = 900) -> str:
-    return f'<a href="{html.escape(path)}"><img src="{html.escape(path)}" width="{width}" alt="{html.escape(path)}"></a>'
+    return f'<a href="{href(path)}"><img src="{href(path)}" width="{width}" alt="{html.escape(path, quote=True)}"></a>'
 
 
 def _write_index(out: Path, results: dict, seconds: dict) -> Path:

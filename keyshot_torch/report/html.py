@@ -30,11 +30,13 @@ pre { background: #f6f6f6; padding: 0.6em; overflow-x: auto; font-size: 0.8em; }
 """
 
 
-def _href(relative: str | Path) -> str:
+def href(relative: str | Path) -> str:
+    """A relative path as an escaped, URL-quoted ``href``/``src`` value."""
     return html.escape(quote(Path(relative).as_posix()), quote=True)
 
 
-def _summary_table(summary: dict) -> str:
+def summary_table(summary: dict) -> str:
+    """A two-column HTML table of ``summary`` (floats to 6 significant digits, lists joined by ' x ')."""
     rows = []
     for key, value in summary.items():
         if isinstance(value, float):
@@ -49,7 +51,7 @@ def _image(relative: str | None, alt: str, css: str = "") -> str:
     if not relative:
         return f'<p class="missing">{html.escape(alt)}: image not stored</p>'
     cls = f' class="{css}"' if css else ""
-    return f'<img{cls} src="{_href(relative)}" alt="{html.escape(alt, quote=True)}" loading="lazy">'
+    return f'<img{cls} src="{href(relative)}" alt="{html.escape(alt, quote=True)}" loading="lazy">'
 
 
 def _contact_sheet(result: KeyShotResult, keyshot_images: dict[int, str]) -> str:
@@ -96,7 +98,7 @@ def render_report(result: KeyShotResult, summary: dict, plots: dict[str, str], k
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
         f"<title>{html.escape(str(title))}</title><style>{_STYLE}</style></head><body>",
-        f"<h1>{html.escape(str(title))}</h1>", _summary_table(summary),
+        f"<h1>{html.escape(str(title))}</h1>", summary_table(summary),
         "<h2>Consistency</h2>", _image(plots.get("consistency"), "consistency curve", "plot"),
         "<h2>Contact sheet: the key-shot of every segment</h2>", _contact_sheet(result, keyshot_images),
         "<h2>Key-frame x frame similarity</h2>", _image(plots.get("similarity_matrix"), "similarity matrix", "plot"),

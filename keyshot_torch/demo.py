@@ -105,13 +105,15 @@ def _worlds(out: Path, progress: bool) -> tuple[Path, Path]:
 
 def _longest_segment_keyframes(run_dir: Path, world: Path, out_csv: Path) -> dict:
     """Write the key-frames of the run's longest segment as ``keyframes.csv``; return the segment."""
+    from .commands.select import write_keyframes_csv
     from .sources.euroc import EurocSequence
+    from .types import Decision
 
     run = json.loads((run_dir / "keyshots.json").read_text())
     segment = max(run["segments"], key=lambda s: s["end"] - s["start"])
     frames = [k for k in run["keyframes"] if segment["start"] <= k <= segment["end"]]
     t_ns = EurocSequence(world).cam0_t_ns
-    out_csv.write_text("t_ns,frame_index,reason\n" + "".join(f"{t_ns[k]},{k},keyshot\n" for k in frames))
+    write_keyframes_csv(out_csv, [Decision(k, int(t_ns[k]), True, "keyshot") for k in frames])
     return {**segment, "keyframes": frames}
 
 

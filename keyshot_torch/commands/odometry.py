@@ -20,8 +20,6 @@ uses no IMU anywhere).
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 from pathlib import Path
 
@@ -36,6 +34,7 @@ from ..odometry import OdometryConfig, OdometryResult, StereoOdometry
 from ..odometry.backend import ImuModel
 from ..odometry.config import MODES
 from ..selectors import make_selector
+from .select import write_keyframes_csv
 from ..sources.csvio import staged_files
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..types import Trajectory
@@ -136,11 +135,7 @@ def write_odometry(result: OdometryResult, metrics: dict, plot: tuple | None, ou
     with staged_files(out_dir) as staging:
         write_tum(staging / "trajectory.tum", result.trajectory)
         write_tum(staging / "keyframes.tum", result.keyframe_trajectory)
-        text = io.StringIO()
-        writer = csv.writer(text, lineterminator="\n")
-        writer.writerow(["t_ns", "frame_index", "reason"])
-        writer.writerows([d.t_ns, d.frame_index, d.reason] for d in result.keyframes)
-        (staging / "keyframes.csv").write_text(text.getvalue())
+        write_keyframes_csv(staging / "keyframes.csv", result.keyframes)
         (staging / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
         if plot is not None:
             plot_trajectories(*plot, staging / "trajectory.png")

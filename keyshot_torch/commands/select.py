@@ -95,18 +95,23 @@ def run_selection(selector: Selector, observations: Iterator[FrameObservation], 
 def _write_csv_atomic(path: Path, header: list[str], rows: list[list]) -> None:
     def write(tmp: Path) -> None:
         with open(tmp, "w", newline="") as f:
-            writer = csv.writer(f)
+            writer = csv.writer(f, lineterminator="\n")
             writer.writerow(header)
             writer.writerows(rows)
 
     write_atomic(path, write)
 
 
+def write_keyframes_csv(path: str | Path, decisions) -> None:
+    """``keyframes.csv`` (``t_ns,frame_index,reason``, one row per key-frame :class:`Decision`), atomically."""
+    _write_csv_atomic(Path(path), ["t_ns", "frame_index", "reason"],
+                      [[d.t_ns, d.frame_index, d.reason] for d in decisions])
+
+
 def write_selection(result: SelectionResult, selector: Selector, out_dir: str | Path) -> None:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_csv_atomic(out_dir / "keyframes.csv", ["t_ns", "frame_index", "reason"],
-                      [[d.t_ns, d.frame_index, d.reason] for d in result.keyframes])
+    write_keyframes_csv(out_dir / "keyframes.csv", result.keyframes)
     keys = ["frame_index", "t_ns", *selector.stats_keys]
     _write_csv_atomic(out_dir / "stats.csv", keys, [[s.get(k, "") for k in keys] for s in result.stats])
 

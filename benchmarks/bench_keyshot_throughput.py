@@ -74,22 +74,33 @@ def decode_source(path: Path) -> int:
     return sum(1 for _ in open_sequence(path))
 
 
-def keyshot_pipeline(path: Path) -> int:
+def keyshot_pipeline(path: Path, config=None) -> int:
     """The streaming pipeline over the source as `keyshot video` drives it, without writing anything: decoding in
-    one thread, the conversion to the working gray size and the motion estimation in a second, the rest here."""
+    one thread (thinned to the pipeline's stride, a video's analysed frames straight to the working gray size),
+    the motion estimation in a second, the rest here."""
     from keyshot_torch.commands.video import keyshot_pipeline_for, opencv_threads, staged_frames
-    from keyshot_torch.sources.open import open_sequence
+    from keyshot_torch.sources.open import open_sequence, thinned
 
     source = open_sequence(path)
-    pipeline, prepare = keyshot_pipeline_for(source)
+    pipeline, prepare = keyshot_pipeline_for(source, config)
     frames = 0
     with opencv_threads(1):
-        for _, frame in staged_frames(source, prepare=prepare):
+        for _, frame in staged_frames(thinned(source, pipeline.stride, pipeline.working_size), prepare=prepare):
             pipeline.process(frame)
             frames += 1
     pipeline.flush()
     pipeline.result()
     return frames
+
+
+def decode_thinned(path: Path) -> int:
+    """What the pass's decoding thread does: every frame decoded, the analysed ones converted to working gray."""
+    from keyshot_torch.commands.video import keyshot_pipeline_for
+    from keyshot_torch.sources.open import open_sequence, thinned
+
+    source = open_sequence(path)
+    pipeline, _ = keyshot_pipeline_for(source)
+    return sum(1 for _ in thinned(source, pipeline.stride, pipeline.working_size))
 
 
 def keyshot_analysis(path: Path) -> tuple[float, float, int]:
@@ -121,10 +132,10 @@ def keyshot_video(path: Path) -> int:
         return video_command(path, Path(tmp) / "run", progress=False)["frames"]
 
 
-def scenedetect_adaptive(path: Path) -> int:
+def scenedetect_adaptive(path: Path, backend: str = "opencv") -> int:
     from keyshot_torch.evaluation.scenedetect_baseline import video_boundaries
 
-    return video_boundaries(path, "adaptive")[1]
+    return video_boundaries(path, "adaptive", backend)[1]
 
 
 def synthetic_inputs(folder: Path) -> tuple[Path, Path]:
@@ -158,15 +169,22 @@ def main() -> None:
     euroc, mjpg = synthetic_inputs(args.synthetic)
     inputs.append(("synthetic (MJPG of cam0)", mjpg, euroc))
 
+    from keyshot_torch.appearance.keyshot_config import KeyShotConfig
+
+    every_frame = KeyShotConfig(analysis_rate_hz=None)
     rows = []
     for name, video, folder in inputs:
         measures = {
             "decode (OpenCV, native)": lambda v=video: decode_video(v),
             "decode + resize 512x384": lambda v=video: decode_video(v, WORKING_SIZE),
+            "decode (VideoSource, RGB)": lambda v=video: decode_source(v),
+            "decode as the pass (thinned, gray)": lambda v=video: decode_thinned(v),
             "keyshot analysis only (1 thread)": lambda v=video: keyshot_analysis(v),
             "keyshot pipeline (decode incl.)": lambda v=video: keyshot_pipeline(v),
+            "keyshot pipeline, every frame": lambda v=video: keyshot_pipeline(v, every_frame),
             "keyshot video (with report)": lambda v=video: keyshot_video(v),
             "PySceneDetect AdaptiveDetector": lambda v=video: scenedetect_adaptive(v),
+            "PySceneDetect Adaptive, PyAV": lambda v=video: scenedetect_adaptive(v, "pyav"),
         }
         if folder is not None:
             measures["decode (EuRoC PNG folder)"] = lambda f=folder: decode_source(f)
@@ -185,7 +203,9 @@ def main() -> None:
         ours = results["keyshot pipeline (decode incl.)"]
         print(f"  {name}: / decode native {ours / results['decode (OpenCV, native)']:.3f}, "
               f"/ decode+resize {ours / results['decode + resize 512x384']:.3f}, "
-              f"/ PySceneDetect adaptive {ours / results['PySceneDetect AdaptiveDetector']:.3f}; "
+              f"/ PySceneDetect adaptive {ours / results['PySceneDetect AdaptiveDetector']:.3f} "
+              f"(PyAV backend {ours / results['PySceneDetect Adaptive, PyAV']:.3f}); every frame analysed / "
+              f"PySceneDetect {results['keyshot pipeline, every frame'] / results['PySceneDetect AdaptiveDetector']:.3f}; "
               f"with report / PySceneDetect "
               f"{results['keyshot video (with report)'] / results['PySceneDetect AdaptiveDetector']:.3f}")
 

@@ -116,13 +116,14 @@ class Frame:
     Attributes:
         index: 0-based position in its source.
         t_ns: timestamp.
-        image: ``(H, W)`` gray or ``(H, W, 3)`` RGB uint8.
+        image: ``(H, W)`` gray or ``(H, W, 3)`` RGB uint8; None for a frame read without its pixels
+            (:func:`~keyshot_torch.sources.open.thinned`).
         imu: IMU samples since the previous frame (empty where the source has none).
     """
 
     index: int
     t_ns: int
-    image: np.ndarray
+    image: np.ndarray | None
     imu: ImuSamples = field(default_factory=ImuSamples.empty)
 
 

@@ -227,6 +227,44 @@ def test_durations_scale_with_the_frame_rate():
     assert np.isclose(config.alpha_at(10), 0.95) and np.isclose(config.alpha_at(20) ** 2, 0.95)
     assert KeyShotPipeline(fps=20).latency == 2 * KeyShotPipeline(fps=10).latency
     assert KeyShotPipeline(config).fps == 10.0 and KeyShotPipeline(KeyShotConfig(fps=25.0)).fps == 25.0
+    every_frame = KeyShotConfig(analysis_rate_hz=None)
+    assert KeyShotPipeline(every_frame, fps=20).stride == 1
+    assert KeyShotPipeline(every_frame, fps=20).parameters()["delta_frames"] == 64
+    assert [config.analysis_stride(f) for f in (5, 10, 12, 15, 20, 25, 29.97, 60)] == [1, 1, 1, 2, 2, 3, 3, 6]
+    with pytest.raises(InputError, match="analysis_rate_hz"):
+        KeyShotConfig(analysis_rate_hz=0)
+
+
+def test_a_faster_source_is_analysed_at_10_fps(worlds, results):
+    """The 10 fps world played at 20 fps, a frame without an image between each pair: the frames in between
+    are not looked at, and the result is the 10 fps one at doubled frame numbers."""
+    frames = []
+    for frame in worlds[1].euroc.frames():
+        frames += [Frame(2 * frame.index, frame.t_ns, frame.image),
+                   Frame(2 * frame.index + 1, frame.t_ns + 50_000_000, None)]
+    pipeline = KeyShotPipeline(fps=20.0)
+    assert pipeline.stride == 2 and pipeline.analysis_fps == 10.0
+    streamed = [e for f in frames for e in pipeline.process(f)] + pipeline.flush()
+    slow, fast = results[1], pipeline.result()
+    n = len(frames)
+    assert fast.frames == n and fast.fps == 20.0 and fast.keyframes == tuple(2 * k for k in slow.keyframes)
+    ends = [2 * s.end + 1 for s in slow.segments[:-1]] + [n - 1]
+    assert [(s.start, s.end, s.keyshot) for s in fast.segments] == [
+        (2 * s.start, end, 2 * s.keyshot) for s, end in zip(slow.segments, ends)]
+    assert [(c.frame, c.matched_frame) for c in fast.loop_closures] == [
+        (2 * c.frame, 2 * c.matched_frame) for c in slow.loop_closures]
+    assert [e.segment for e in streamed if e.kind == "segment"] == list(fast.segments)
+    assert [e.frame for e in streamed if e.kind == "keyframe"] == list(fast.keyframes)
+    np.testing.assert_array_equal(fast.consistency[::2], slow.consistency)
+    np.testing.assert_allclose(fast.consistency[1:-1:2], 0.5 * (slow.consistency[:-1] + slow.consistency[1:]))
+    assert fast.motion_flags[1::2] == ("skipped",) * (n // 2) and fast.motion_flags[::2] == slow.motion_flags
+    np.testing.assert_array_equal(fast.motion[::2], slow.motion)
+    np.testing.assert_array_equal(fast.similarity_matrix[:, ::2], slow.similarity_matrix)
+    np.testing.assert_array_equal(fast.scene_similarity[::2], slow.scene_similarity)
+    assert fast.key_model_frames.tolist() == [2 * f for f in slow.key_model_frames]
+    assert np.array_equal(fast.segment_of()[::2], slow.segment_of())
+    with pytest.raises(ShapeError, match="frame 2"):  # an analysed frame needs its image
+        KeyShotPipeline(fps=20.0).process(Frame(2, 0, None))
 
 
 # ------------------------------------------------------------------------------------------- the selector

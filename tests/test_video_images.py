@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+import wave
 from pathlib import Path
 
 import cv2
@@ -13,7 +14,8 @@ from keyshot_torch.sources import video as video_module
 from keyshot_torch.sources.euroc import EurocSequence
 from keyshot_torch.sources.images import ImageFolderSource, natural_key
 from keyshot_torch.sources.open import FrameSource, open_sequence
-from keyshot_torch.sources.video import VideoSource
+from keyshot_torch.sources.video import VideoFrame, VideoSource
+from keyshot_torch.types import Frame
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 COCKATOO = DATA / "video" / "cockatoo_handheld.mp4"
@@ -55,49 +57,158 @@ def test_real_video_gray_and_reiteration():
     again = next(iter(gray)).image
     assert first.shape == (720, 1280) and np.array_equal(first, again)
     rgb = next(iter(VideoSource(COCKATOO))).image
-    np.testing.assert_allclose(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), first, atol=1)
+    # Gray is the full-range luma plane: it equals RGB2GRAY of the RGB conversion within 1 level except
+    # where that conversion clips a saturated colour at 0 or 255 (measured: up to 6 there on frame 0).
+    diff = np.abs(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(int) - first)
+    clipped = ((rgb == 0) | (rgb == 255)).any(axis=2)
+    assert diff[~clipped].max() <= 1 and diff.max() <= 8 and diff.mean() < 0.5
+
+
+@needs_video
+def test_real_video_thinned_gray_frames_match_full_frames():
+    source = VideoSource(COCKATOO)
+    fast, full = source.frames(every=70, gray_size=(512, 384)), iter(source)
+    converted = 0
+    for small, frame in zip(fast, full):
+        assert (small.index, small.t_ns) == (frame.index, frame.t_ns)
+        if small.index % 70:
+            assert small.image is None
+            continue
+        converted += 1
+        assert small.image.shape == (384, 512) and small.image.dtype == np.uint8
+        expected = cv2.resize(cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY), (512, 384),
+                              interpolation=cv2.INTER_AREA)
+        diff = np.abs(small.image.astype(int) - expected)
+        assert diff.mean() < 1.0 and diff.max() <= 10  # measured: mean <= 0.22, max 8 (clipped colours)
+        np.testing.assert_array_equal(small.full_image(), frame.image)
+    assert converted == 4 and next(fast, None) is None and next(full, None) is None
 
 
 def test_written_video_is_rgb_with_container_times(tmp_path):
     write_video(tmp_path / "a.avi")
     source = VideoSource(tmp_path / "a.avi")
     frames = list(source)
-    assert source.fps == 25.0 and len(frames) == len(source) == 10
+    assert source.fps == 25.0 and len(frames) == len(source) == 10 and source.codec == "mjpeg"
     assert [f.t_ns for f in frames] == [i * 40_000_000 for i in range(10)]
     red = frames[5].image[..., 0].astype(int)
     assert abs(red.mean() - 100) < 3 and frames[5].image[..., 2].mean() < 3  # BGR was turned into RGB
+    assert frames[5].image.flags.c_contiguous and frames[5].image.flags.writeable
 
 
 def test_video_times_fall_back_to_frame_period(tmp_path, monkeypatch):
     write_video(tmp_path / "a.avi", n=6)
+    monkeypatch.setattr(video_module, "_frame_time_ns", lambda decoded: 0)  # a container repeating zeros
+    assert [f.t_ns for f in VideoSource(tmp_path / "a.avi")] == [i * 40_000_000 for i in range(6)]
+    write_video(tmp_path / "b.avi", n=6, fps=30.0)
+    monkeypatch.setattr(video_module, "_frame_time_ns", lambda decoded: None)  # no timestamps at all
+    assert [f.t_ns for f in VideoSource(tmp_path / "b.avi")] == [round(i * 1e9 / 30) for i in range(6)]
+    # A frame without a time between timed ones: the last timed frame plus the elapsed periods.
+    monkeypatch.setattr(video_module, "_frame_time_ns", lambda decoded: None if decoded.pts == 3 else
+                        -5_000_000 if decoded.pts == 0 else round(decoded.pts * 1e9 / 30))
+    times = [f.t_ns for f in VideoSource(tmp_path / "b.avi")]
+    assert times == [0, 33_333_333, 66_666_667, 100_000_000, 133_333_333, 166_666_667]
 
-    real_capture = cv2.VideoCapture
 
-    class NoTimes:
-        """A capture whose container reports no timestamps (OpenCV's classes cannot be subclassed)."""
+def test_frames_thin_and_convert_to_small_gray(tmp_path):
+    write_video(tmp_path / "a.avi", n=10, size=(64, 48))
+    source = VideoSource(tmp_path / "a.avi", resize=(32, 24))
+    full = list(source)
+    thinned = list(source.frames(every=3))
+    assert [(f.index, f.t_ns) for f in thinned] == [(f.index, f.t_ns) for f in full]
+    assert [f.image is None for f in thinned] == [i % 3 != 0 for i in range(10)]
+    for f in thinned[::3]:
+        assert type(f) is Frame and np.array_equal(f.image, full[f.index].image)
 
-        def __init__(self, *args):
-            self._capture = real_capture(*args)
+    small = list(source.frames(every=2, gray_size=(16, 12)))
+    assert [f.index for f in small] == list(range(10)) and [f.image is None for f in small] == [False, True] * 5
+    frame = small[4]
+    assert isinstance(frame, VideoFrame) and frame.image.shape == (12, 16) and frame.image.dtype == np.uint8
+    assert abs(frame.image.mean() - 0.299 * 80) < 3  # frame 4 is pure red 80: its full-range luma
+    assert frame.full_shape == (24, 32, 3)  # known before converting
+    image = frame.full_image()
+    assert image.shape == (24, 32, 3) and np.array_equal(image, full[4].image)
+    assert frame.full_image() is image and frame._decoded is None  # cached, the decoded picture released
+
+    gray = VideoSource(tmp_path / "a.avi", gray=True)
+    frame = next(iter(gray.frames(gray_size=(16, 12))))
+    assert frame.full_shape == frame.full_image().shape == (48, 64)
+    assert np.array_equal(frame.full_image(), next(iter(gray)).image)
+
+
+def test_frames_bad_arguments(tmp_path):
+    write_video(tmp_path / "a.avi", n=2)
+    source = VideoSource(tmp_path / "a.avi")
+    for every in (0, -1, 1.5, True):
+        with pytest.raises(InputError, match="every"):
+            source.frames(every=every)
+    for size in ((0, 10), (16,), "big"):
+        with pytest.raises(InputError, match="gray_size"):
+            source.frames(gray_size=size)
+
+
+def test_early_close_closes_the_container(tmp_path, monkeypatch):
+    write_video(tmp_path / "a.avi", n=6)
+    source = VideoSource(tmp_path / "a.avi")
+    opened = []
+
+    class Spy:
+        """A container that records its close."""
+
+        def __init__(self, container):
+            self.container, self.closed = container, False
+            opened.append(self)
 
         def __getattr__(self, name):
-            return getattr(self._capture, name)
+            return getattr(self.container, name)
 
-        def get(self, prop):
-            return 0.0 if prop == cv2.CAP_PROP_POS_MSEC else self._capture.get(prop)
+        def close(self):
+            self.closed = True
+            self.container.close()
 
-    monkeypatch.setattr(video_module.cv2, "VideoCapture", NoTimes)
-    assert [f.t_ns for f in VideoSource(tmp_path / "a.avi")] == [i * 40_000_000 for i in range(6)]
+    real_open = VideoSource._open
+    monkeypatch.setattr(VideoSource, "_open", lambda self: Spy(real_open(self)))
+    frames = source.frames(every=2, gray_size=(16, 12))
+    assert next(frames).index == 0 and not opened[0].closed
+    frames.close()
+    assert opened[0].closed
+    assert len(list(source)) == 6 and opened[1].closed  # re-iterable, and a full pass closes too
+
+
+def test_truncated_video_ends_quietly(tmp_path):
+    path = tmp_path / "noise.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (64, 48))
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # noise: frames large enough that half the file holds several of them
+        writer.write(rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8))
+    writer.release()
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    source = VideoSource(path)
+    frames = list(source)
+    assert len(source) == 20 and 5 < len(frames) < 20
+    assert [f.index for f in frames] == list(range(len(frames)))
+    capture = cv2.VideoCapture(str(path))
+    opencv_count = 0
+    while capture.read()[0]:
+        opencv_count += 1
+    capture.release()
+    assert len(frames) == opencv_count  # the frames OpenCV's VideoCapture decoded
 
 
 def test_bad_videos_raise_input_error(tmp_path):
     with pytest.raises(InputError, match="not found"):
         VideoSource(tmp_path / "none.mp4")
     (tmp_path / "empty.mp4").write_bytes(b"")
-    with pytest.raises(InputError, match="empty.mp4"):
+    with pytest.raises(InputError, match="empty.mp4.*empty"):
         VideoSource(tmp_path / "empty.mp4")
     (tmp_path / "text.mp4").write_text("not a video\n" * 100)
-    with pytest.raises(InputError, match="text.mp4"):
+    with pytest.raises(InputError, match="text.mp4.*cannot open"):
         VideoSource(tmp_path / "text.mp4")
+    with wave.open(str(tmp_path / "sound.wav"), "wb") as sound:
+        sound.setnchannels(1), sound.setsampwidth(2), sound.setframerate(8000)
+        sound.writeframes(b"\0\0" * 800)
+    with pytest.raises(InputError, match="sound.wav.*no video stream"):
+        VideoSource(tmp_path / "sound.wav")
     write_video(tmp_path / "a.avi", n=2)
     with pytest.raises(InputError, match="resize"):
         VideoSource(tmp_path / "a.avi", resize=(0, 10))

@@ -1,7 +1,8 @@
 """Configuration of the key-shot method's stack, segments, scene models and pipeline (DESIGN §5, steps 3-5).
 
-Durations are given in seconds and turned into frames at the sequence's rate by :meth:`KeyShotConfig.frames`
-(``round(seconds * fps)``), so the method behaves the same at any frame rate. The published values are at
+Durations are given in seconds and turned into frames at the analysed rate (the source's rate over
+:meth:`KeyShotConfig.analysis_stride`) by :meth:`KeyShotConfig.frames` (``round(seconds * fps)``), so the method
+behaves the same at any frame rate. The published values are at
 10 fps: the stack window δ = 32 frames (3.2 s), a 6 x 6 scene grid of 16-bin histograms, the EMA factor
 α = 0.95 per frame (a time constant of 2 s, kept at other rates by ``α_fps = α ** (alpha_fps / fps)``) and a
 first key model after about 1 s. The other defaults are ours, chosen on synthetic hand-held investigations
@@ -25,8 +26,12 @@ class KeyShotConfig:
 
     Attributes:
         appearance: steps 1-2 (working size, 32 x 24 grid, 16 bins, motion model).
-        fps: the frame rate used to turn seconds into frames; None takes the source's rate
+        fps: the source's frame rate; None takes the source's own rate
             (:func:`~keyshot_torch.appearance.pipeline.run_keyshot`) or 10 fps.
+        analysis_rate_hz: the rate the method analyses at (its published values are at 10 fps). A faster
+            source is analysed every ``k``-th frame, ``k = round(fps / analysis_rate_hz)`` (at least 1; see
+            :meth:`analysis_stride`), and the seconds below turn into frames at ``fps / k``; the frames in between
+            are decoded but not measured. None analyses every frame.
         delta_s: half-width δ of the space-time stack's window ``{t-δ..t+δ}`` (3.2 s = 32 frames at 10 fps);
             also the stack's look-ahead.
         sigma_fraction: the Gaussian weight's standard deviation as a fraction of δ. A quarter of δ (8 frames
@@ -79,6 +84,7 @@ class KeyShotConfig:
 
     appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
     fps: float | None = None
+    analysis_rate_hz: float | None = 10.0
     delta_s: float = 3.2
     sigma_fraction: float = 0.25
     mask_threshold: float = 0.5
@@ -111,6 +117,8 @@ class KeyShotConfig:
 
         need(isinstance(self.appearance, AppearanceConfig), "appearance", "an AppearanceConfig")
         need(self.fps is None or (math.isfinite(self.fps) and self.fps > 0), "fps", "None or a rate > 0")
+        need(self.analysis_rate_hz is None or (math.isfinite(self.analysis_rate_hz) and self.analysis_rate_hz > 0),
+             "analysis_rate_hz", "None or a rate > 0")
         need(self.delta_s > 0, "delta_s", "a duration > 0")
         need(0 < self.sigma_fraction <= 1, "sigma_fraction", "a value in (0, 1]")
         need(0 <= self.mask_threshold < 1, "mask_threshold", "a value in [0, 1)")
@@ -145,6 +153,13 @@ class KeyShotConfig:
         if not (math.isfinite(rate) and rate > 0):
             raise InputError(f"frame rate: expected a rate > 0 frames per second, got {rate!r}")
         return float(rate)
+
+    def analysis_stride(self, fps: float) -> int:
+        """``k``: a source at ``fps`` is analysed every ``k``-th frame (``round(fps / analysis_rate_hz)``, halves
+        rounded up, at least 1; 1 when ``analysis_rate_hz`` is None)."""
+        if self.analysis_rate_hz is None:
+            return 1
+        return max(1, int(math.floor(fps / self.analysis_rate_hz + 0.5)))
 
     @staticmethod
     def frames(seconds: float, fps: float) -> int:

@@ -25,6 +25,11 @@ Choices:
   identity flagged by the estimator and never raise; a blank wall compares as identical histograms (a
   consistent segment), while a cut to or from it (an unmeasured motion into dissimilar cells) ends the
   stack's tracks (:func:`~keyshot_torch.appearance.stack.accumulate`).
+* The method's published values are at 10 fps (``KeyShotConfig.analysis_rate_hz``): a faster source is analysed
+  every ``stride``-th frame (a 20 fps video every 2nd, 30 fps every 3rd) and the frames in between are only
+  counted, which is what makes a decoder that skips their conversion worthwhile (`keyshot video`). Key-frames,
+  key-shots and loop closures are analysed frames; a segment runs from its first analysed frame to the frame
+  before the next segment's; the result has a row for every frame (:meth:`KeyShotPipeline.result`).
 * Frame numbers in events and in the result are positions in the processed stream (0..N-1).
 * Memory is bounded by the stack's ring buffer of ``2δ + 1`` similarity maps and motions; what grows with
   the length of the video is the result itself: O(N) per-frame scalars, the key models and their per-frame
@@ -32,7 +37,7 @@ Choices:
   6 x 6 x 16 scene histogram as float16 (1.1 kB a frame, 41 MB an hour at 10 fps).
 
 Latency: an event about frame t is emitted while frame ``t + latency`` is processed at the latest, with
-``latency = δ + segmenter latency`` (revisits are reported at once).
+``latency = stride * (δ + segmenter latency)`` (revisits are reported at once).
 """
 from __future__ import annotations
 
@@ -50,7 +55,7 @@ from ..types import Frame
 from .cell_histograms import CellHistograms
 from .keyshot_config import KeyShotConfig
 from .motion import MotionEstimate, MotionEstimator
-from .result import KeyShotEvent, KeyShotResult
+from .result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
 from .scene_model import SceneModels
 from .segment import SegmentParams, StreamingSegmenter, appearance_similarity_matrix
 from .stack import SpaceTimeStack
@@ -146,25 +151,33 @@ class MeasuredFrame(Frame):
     position: int = -1
 
 
+SKIPPED = "skipped"
+"""The motion flag of a frame between analysed ones (:attr:`KeyShotPipeline.stride`)."""
+
+
 class KeyShotPipeline:
     """Streaming key-shot method: :meth:`process` each frame, :meth:`flush` at the end, then :meth:`result`.
 
     Args:
         config: the method's settings (defaults: the published values).
-        fps: the frame rate that turns the config's seconds into frames; None takes ``config.fps`` or 10.
+        fps: the source's frame rate; None takes ``config.fps`` or 10.
 
     Attributes:
+        fps: the source's rate; stride: every ``stride``-th frame (0, stride, ...) is analysed
+            (:meth:`KeyShotConfig.analysis_stride`), at :attr:`analysis_fps`, the rate that turns the config's
+            seconds into frames.
         latency: frames after which every event about a frame has been emitted.
-        fps: the rate in use.
     """
 
     def __init__(self, config: KeyShotConfig | None = None, fps: float | None = None):
         self.config = config or KeyShotConfig()
         self.fps = self.config.rate(fps)
+        self.stride = self.config.analysis_stride(self.fps)
+        rate = self.analysis_fps
         appearance = self.config.appearance
         self._size = appearance.working_size
-        self._delta = self.config.delta_frames(self.fps)
-        self._sigma = self.config.sigma_frames(self.fps)
+        self._delta = self.config.delta_frames(rate)
+        self._sigma = self.config.sigma_frames(rate)
         self._motion = MotionEstimator(appearance)
         self._cell_similarity = WarpedCellSimilarity(appearance.grid, appearance.working_size, appearance.bins,
                                                      self.config.mask_threshold)
@@ -172,27 +185,74 @@ class KeyShotPipeline:
                                            self.config.scene_bins)
         self._stack = SpaceTimeStack(appearance.grid, appearance.working_size, self._delta, self._sigma,
                                      self.config.track_break)
-        self._segmenter = StreamingSegmenter(segment_params(self.config, self.fps))
+        self._segmenter = StreamingSegmenter(segment_params(self.config, rate))
         frames = KeyShotConfig.frames
         self._scene = SceneModels(
-            alpha=self.config.alpha_at(self.fps),
-            key_after=frames(self.config.key_model_after_s, self.fps),
+            alpha=self.config.alpha_at(rate),
+            key_after=frames(self.config.key_model_after_s, rate),
             key_threshold=self.config.key_model_threshold,
             revisit_threshold=self.config.revisit_threshold,
-            exclude_recent=frames(self.config.revisit_exclude_s, self.fps),
+            exclude_recent=frames(self.config.revisit_exclude_s, rate),
             leave_threshold=self.config.revisit_leave_threshold,
             release=self.config.revisit_release,
             stability=self.config.key_model_stability)
-        self.latency = self._stack.latency + self._segmenter.latency
+        self.latency = self.stride * (self._stack.latency + self._segmenter.latency)
         self._previous: np.ndarray | None = None
-        self._measured = 0  # frames through the motion estimator
-        self._t_ns: list[int] = []
+        self._measured = 0  # frames through measure() (or the measuring part of process())
+        self._t_ns: list[int] = []  # every frame
+        # per analysed frame:
         self._motion_params: list[tuple[float, float, float, float]] = []
         self._confidence: list[float] = []
         self._flags: list[str | None] = []
         self._mean_similarity: list[float] = []
         self._scene_histograms: list[np.ndarray] = []
         self._flushed = False
+
+    @property
+    def working_size(self) -> tuple[int, int]:
+        """``(width, height)`` every analysed frame is converted to."""
+        return tuple(self._size)
+
+    @property
+    def analysis_fps(self) -> float:
+        """The rate of the analysed frames: ``fps / stride``."""
+        return self.fps / self.stride
+
+    def analyses(self, position: int) -> bool:
+        """Whether the frame at ``position`` of the stream (0, 1, ...) is analysed (the others are only counted)."""
+        return position % self.stride == 0
+
+    def _frame(self, analysed: int) -> int:
+        """The stream position of the ``analysed``-th analysed frame."""
+        return analysed * self.stride
+
+    def _segment(self, segment: Segment) -> Segment:
+        """A segment of analysed frames as stream positions: it runs to the frame before the next one's start."""
+        end = min(self._frame(segment.end + 1) - 1, self.frames - 1)
+        return Segment(self._frame(segment.start), end, self._frame(segment.keyshot))
+
+    def _closure(self, closure: LoopClosure) -> LoopClosure:
+        return LoopClosure(self._frame(closure.frame), self._frame(closure.matched_frame), closure.similarity)
+
+    def _event(self, event: KeyShotEvent) -> KeyShotEvent:
+        if event.segment is not None:
+            segment = self._segment(event.segment)
+            return KeyShotEvent(event.kind, segment.end, segment=segment)
+        closure = None if event.loop_closure is None else self._closure(event.loop_closure)
+        return KeyShotEvent(event.kind, self._frame(event.frame), loop_closure=closure)
+
+    def _spread(self, values: np.ndarray) -> np.ndarray:
+        """Per-analysed-frame ``values`` ``(A, ...)`` as per-frame ``(N, ...)``: linear between the analysed frames
+        around each frame, held after the last one (an analysed frame's own value is kept exactly, NaN too)."""
+        values = np.asarray(values)
+        if self.stride == 1 or len(values) == 0:
+            return values
+        positions = np.arange(self.frames)
+        left = positions // self.stride
+        right = np.minimum(left + 1, len(values) - 1)
+        weight = ((positions % self.stride) / self.stride).reshape((-1,) + (1,) * (values.ndim - 1))
+        blended = (1.0 - weight) * values[left] + weight * values[right]
+        return np.where(weight == 0, values[left], blended)
 
     @property
     def frames(self) -> int:
@@ -202,58 +262,69 @@ class KeyShotPipeline:
     @property
     def decided(self) -> int:
         """Frames ``0..decided-1`` have final key-frame decisions (and closed segments up to there)."""
-        return self._segmenter.decided
+        return min(self._frame(self._segmenter.decided), self.frames)
 
     @property
     def key_model_frames(self) -> tuple[int, ...]:
         """The frame of every key model stored so far (a loop closure's matched frame is one of them)."""
-        return tuple(self._scene.key_model_frames)
+        return tuple(self._frame(f) for f in self._scene.key_model_frames)
 
     @property
     def last_frame_stats(self) -> dict:
-        """The latest frame's ``mean_similarity``, ``motion_confidence``, ``motion_flag`` and the number of
-        ``key_models`` so far (empty before the first frame)."""
-        if not self._t_ns:
+        """The latest analysed frame's ``mean_similarity``, ``motion_confidence``, ``motion_flag`` and the number
+        of ``key_models`` so far (empty before the first frame)."""
+        if not self._flags:
             return {}
         return {"mean_similarity": self._mean_similarity[-1], "motion_confidence": self._confidence[-1],
                 "motion_flag": self._flags[-1], "key_models": len(self._scene.key_model_frames)}
 
     def measure(self, frame: Frame) -> MeasuredFrame:
         """The first stage of :meth:`process`, for a thread running ahead of it: the frame at the working gray size
-        and the motion into it from the previously measured frame.
+        and the motion into it from the previously measured frame; a frame the pipeline does not analyse
+        (:meth:`analyses`) passes with no image and no motion (its image may be None).
 
         Measured frames must then be processed once each, in the order measured (the motion estimator keeps
         the previous frame). Its cost is about half of the analysis, so a thread measuring ahead overlaps the
         motion estimation with the rest.
         """
-        gray, motion = self._measure(frame)
-        return MeasuredFrame(frame.index, frame.t_ns, gray, frame.imu, motion=motion, position=self._measured - 1)
+        position = self._measured
+        gray, motion = self._measure(frame) if self.analyses(position) else (None, None)
+        self._measured = position + 1
+        return MeasuredFrame(frame.index, frame.t_ns, gray, frame.imu, motion=motion, position=position)
 
     def _measure(self, frame: Frame) -> tuple[np.ndarray, MotionEstimate]:
         gray = to_working_gray(frame.image, self._size, frame.index)
-        motion = self._motion.update(gray)
-        self._measured += 1
-        return gray, motion
+        return gray, self._motion.update(gray)
 
     def process(self, frame: Frame) -> list[KeyShotEvent]:
-        """Take the next frame (a :class:`MeasuredFrame` from :meth:`measure`, or any frame); return the events
-        that became final, ordered by frame."""
+        """Take the next frame (a :class:`MeasuredFrame` from :meth:`measure`, or any frame; the image of a frame
+        the pipeline does not analyse is not used and may be None); return the events that became final,
+        ordered by frame."""
         if self._flushed:
             raise InputError("KeyShotPipeline.process: the pipeline was flushed; create a new one")
-        index = self.frames
+        position = self.frames
         if self._t_ns and int(frame.t_ns) <= self._t_ns[-1]:
             raise InputError(f"frame {frame.index}: t_ns {int(frame.t_ns)} does not increase "
                              f"(the previous frame is at {self._t_ns[-1]})")
         if isinstance(frame, MeasuredFrame):
-            if frame.position != index:
-                raise InputError(f"frame {frame.index}: measured at position {frame.position}, processed at {index} "
-                                 "(process measured frames once each, in the order measured)")
+            if frame.position != position:
+                raise InputError(f"frame {frame.index}: measured at position {frame.position}, processed at "
+                                 f"{position} (process measured frames once each, in the order measured)")
             gray, motion = frame.image, frame.motion
         else:
-            if self._measured != index:
-                raise InputError(f"frame {frame.index}: {self._measured - index} measured frames are still to be "
+            if self._measured != position:
+                raise InputError(f"frame {frame.index}: {self._measured - position} measured frames are still to be "
                                  "processed before an unmeasured one")
-            gray, motion = self._measure(frame)
+            measured = self.measure(frame)
+            gray, motion = measured.image, measured.motion
+        self._t_ns.append(int(frame.t_ns))
+        if not self.analyses(position):
+            return []
+        return [self._event(e) for e in self._analyse(gray, motion)]
+
+    def _analyse(self, gray: np.ndarray, motion: MotionEstimate) -> list[KeyShotEvent]:
+        """Steps 2-5 on one analysed frame; events in analysed-frame numbers."""
+        index = len(self._flags)
         current = gray.astype(np.float32) * np.float32(1.0 / 255.0)
         if self._previous is None:
             columns, rows = self.config.appearance.grid
@@ -263,7 +334,6 @@ class KeyShotPipeline:
                                                motion.matrix)
         scene = self._scene_cells.histograms(self._scene_cells.bins_uint8(gray)).astype(np.float32)
         self._previous = current
-        self._t_ns.append(int(frame.t_ns))
         m = motion.matrix
         self._motion_params.append((0.5 * (m[0, 0] + m[1, 1]), 0.5 * (m[1, 0] - m[0, 1]), m[0, 2], m[1, 2]))
         self._confidence.append(motion.confidence)
@@ -288,30 +358,43 @@ class KeyShotPipeline:
         for _, accumulated in self._stack.flush():
             events += self._segmenter.push(float(accumulated.mean()))
         events += self._segmenter.flush()
-        return sorted(events, key=lambda e: e.frame)
+        return sorted((self._event(e) for e in events), key=lambda e: e.frame)
 
     def result(self) -> KeyShotResult:
-        """The whole sequence's result (flushes first if needed)."""
+        """The whole sequence's result (flushes first if needed).
+
+        Per-frame values of the frames between analysed ones: the motion is the identity flagged
+        :data:`SKIPPED` (the next analysed frame's motion spans the step) with zero confidence; the mean
+        similarity, consistency, scene similarity and similarity-matrix columns are :meth:`_spread` from the
+        analysed frames.
+        """
         self.flush()
         segmenter, scene = self._segmenter, self._scene
         n = self.frames
-        keyframes = tuple(segmenter.keyframes)
-        histograms = np.stack(self._scene_histograms) if n else np.zeros((0,) + self._scene_shape(), np.float16)
-        matrix = appearance_similarity_matrix(histograms[list(keyframes)], histograms)
+        keyframes = tuple(self._frame(f) for f in segmenter.keyframes)
+        histograms = np.stack(self._scene_histograms) if self._flags else np.zeros((0,) + self._scene_shape(),
+                                                                                   np.float16)
+        matrix = appearance_similarity_matrix(histograms[list(segmenter.keyframes)], histograms)
+        analysed = np.array([self.analyses(i) for i in range(n)], dtype=bool)
+        motion = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        motion[analysed] = np.asarray(self._motion_params, dtype=np.float64).reshape(-1, 4)
+        confidence = np.zeros(n)
+        confidence[analysed] = self._confidence
+        flags = iter(self._flags)
         return KeyShotResult(
             fps=self.fps,
             t_ns=np.asarray(self._t_ns, dtype=np.int64),
-            motion=np.asarray(self._motion_params, dtype=np.float64).reshape(n, 4),
-            motion_confidence=np.asarray(self._confidence, dtype=np.float64),
-            motion_flags=tuple(self._flags),
-            mean_similarity=np.asarray(self._mean_similarity, dtype=np.float64),
-            consistency=np.asarray(segmenter.consistency, dtype=np.float64),
-            segments=tuple(segmenter.segments),
+            motion=motion,
+            motion_confidence=confidence,
+            motion_flags=tuple(next(flags) if a else SKIPPED for a in analysed),
+            mean_similarity=self._spread(np.asarray(self._mean_similarity, dtype=np.float64)),
+            consistency=self._spread(np.asarray(segmenter.consistency, dtype=np.float64)),
+            segments=tuple(self._segment(s) for s in segmenter.segments),
             keyframes=keyframes,
-            loop_closures=tuple(scene.loop_closures),
-            similarity_matrix=matrix,
-            scene_similarity=scene.scene_similarity(),
-            key_model_frames=np.asarray(scene.key_model_frames, dtype=np.int64),
+            loop_closures=tuple(self._closure(c) for c in scene.loop_closures),
+            similarity_matrix=self._spread(matrix.T).T,
+            scene_similarity=self._spread(scene.scene_similarity()),
+            key_model_frames=np.asarray(self.key_model_frames, dtype=np.int64),
             parameters=self.parameters())
 
     def _scene_shape(self) -> tuple[int, int, int]:
@@ -319,23 +402,27 @@ class KeyShotPipeline:
         return rows, columns, self.config.scene_bins
 
     def parameters(self) -> dict:
-        """The config and the values derived from it at this frame rate."""
-        params = segment_params(self.config, self.fps)
-        return {"config": to_dict(self.config), "fps": self.fps, "delta_frames": self._delta,
+        """The config and the values derived from it at this frame rate (frame counts are analysed frames,
+        except ``latency_frames``)."""
+        params = segment_params(self.config, self.analysis_fps)
+        return {"config": to_dict(self.config), "fps": self.fps, "analysis_stride": self.stride,
+                "analysis_fps": self.analysis_fps, "delta_frames": self._delta,
                 "sigma_frames": self._sigma, "latency_frames": self.latency,
-                "alpha_per_frame": self.config.alpha_at(self.fps),
+                "alpha_per_frame": self.config.alpha_at(self.analysis_fps),
                 "segment": {k: getattr(params, k) for k in params.__dataclass_fields__}}
 
 
 def run_keyshot(source: Iterable[Frame] | str | Path, config: KeyShotConfig | None = None,
                 progress: bool = True) -> KeyShotResult:
-    """Run the key-shot method over a whole source (a path is opened with ``open_sequence``).
+    """Run the key-shot method over a whole source (a path is opened with ``open_sequence``), read as
+    `keyshot video` reads it (:func:`~keyshot_torch.sources.open.thinned` to the pipeline's stride and working
+    size), so both give the same result.
 
     The frame rate is ``config.fps`` when set, else the source's ``fps`` when it has a positive one, else 10.
     """
-    if isinstance(source, (str, Path)):
-        from ..sources.open import open_sequence
+    from ..sources.open import open_sequence, thinned
 
+    if isinstance(source, (str, Path)):
         source = open_sequence(source)
     config = config or KeyShotConfig()
     fps = config.fps
@@ -344,6 +431,7 @@ def run_keyshot(source: Iterable[Frame] | str | Path, config: KeyShotConfig | No
         fps = float(source_fps) if source_fps and np.isfinite(source_fps) and source_fps > 0 else None
     pipeline = KeyShotPipeline(config, fps)
     total = len(source) if hasattr(source, "__len__") else None
-    for frame in tqdm(source, total=total, desc="key-shots", unit="frame", disable=not progress):
+    frames = thinned(source, pipeline.stride, pipeline.working_size)
+    for frame in tqdm(frames, total=total, desc="key-shots", unit="frame", disable=not progress):
         pipeline.process(frame)
     return pipeline.result()

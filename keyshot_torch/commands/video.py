@@ -10,9 +10,11 @@ leaves nothing behind):
 * ``consistency.png``, ``similarity_matrix.png``, ``scene_similarity.png`` (:mod:`keyshot_torch.report.plots`);
 * ``report.html`` (:mod:`keyshot_torch.report.html`); ``keyshot_config.yaml``: the configuration used.
 
-Images come from the single decoding pass. Two threads run ahead of the analysis (both cores in use): one
-decodes, one converts the pipeline's copy to its working gray size and measures the motion; both stop, and
-the source is closed, as soon as the pass ends or fails. :class:`FrameKeeper` holds the last
+Images come from the single decoding pass. The pipeline analyses a source faster than the method's 10 fps
+every ``stride``-th frame, so only those frames are converted (a video's straight to the working gray size by
+the decoder, their colour image only when one is written) and kept. Two threads run ahead of the analysis
+(both cores in use): one decodes, one converts the pipeline's copy to its working gray size and measures the
+motion; both stop, and the source is closed, as soon as the pass ends or fails. :class:`FrameKeeper` holds the last
 ``latency + margin`` frames, decoded (:class:`DecodedFrame`, JPEG-encoded only when one is written) while
 they fit in ``RAW_BUFFER_BYTES`` (2.8 MB a 720p frame), else encoded by the decoding thread (about 150 kB
 a 720p frame), and a sparse archive of thumbnails over the whole pass. The pipeline reports a key-frame
@@ -46,7 +48,7 @@ from ..errors import InputError
 from ..report.html import REPORT_HTML, write_report
 from ..report.plots import write_plots
 from ..sources.csvio import staged_directory
-from ..sources.open import open_sequence
+from ..sources.open import open_sequence, thinned
 from ..types import Frame
 
 KEYSHOT_DIR = "keyshots"
@@ -89,12 +91,27 @@ class EncodedFrame:
     thumbnail: bytes
 
 
+def full_image(frame: Frame) -> np.ndarray:
+    """The frame's image at the source's size: ``full_image()`` of a video frame decoded to the working gray size
+    (:meth:`~keyshot_torch.sources.video.VideoSource.frames`), else its ``image``."""
+    full = getattr(frame, "full_image", None)
+    return frame.image if full is None else full()
+
+
+def full_nbytes(frame: Frame) -> int:
+    """The size of :func:`full_image` of the frame, without converting a video frame."""
+    shape = getattr(frame, "full_shape", None)
+    return frame.image.nbytes if shape is None else int(np.prod(shape))
+
+
 def encode_frame(frame: Frame, thumbnail_width: int = THUMBNAIL_WIDTH) -> EncodedFrame:
-    return EncodedFrame(frame.index, encode_jpeg(frame.image), encode_jpeg(frame.image, thumbnail_width))
+    image = full_image(frame)
+    return EncodedFrame(frame.index, encode_jpeg(image), encode_jpeg(image, thumbnail_width))
 
 
 class DecodedFrame:
-    """A frame kept decoded, with the ``jpeg`` and ``thumbnail`` bytes of :class:`EncodedFrame` made on first use.
+    """A frame kept decoded, with the ``jpeg`` and ``thumbnail`` bytes of :class:`EncodedFrame` made on first use
+    (from :func:`full_image`: a video frame's conversion to RGB also waits until then).
 
     Encoding every frame of a pass costs more than the whole analysis; only key-frame candidates and key-model
     frames are ever written.
@@ -102,7 +119,7 @@ class DecodedFrame:
 
     def __init__(self, frame: Frame, thumbnail_width: int = THUMBNAIL_WIDTH):
         self.index = frame.index
-        self.image = frame.image
+        self.frame = frame
         self.thumbnail_width = thumbnail_width
         self._jpeg: bytes | None = None
         self._thumbnail: bytes | None = None
@@ -110,13 +127,13 @@ class DecodedFrame:
     @property
     def jpeg(self) -> bytes:
         if self._jpeg is None:
-            self._jpeg = encode_jpeg(self.image)
+            self._jpeg = encode_jpeg(full_image(self.frame))
         return self._jpeg
 
     @property
     def thumbnail(self) -> bytes:
         if self._thumbnail is None:
-            self._thumbnail = encode_jpeg(self.image, self.thumbnail_width)
+            self._thumbnail = encode_jpeg(full_image(self.frame), self.thumbnail_width)
         return self._thumbnail
 
 
@@ -323,15 +340,18 @@ def run_pass(source, pipeline, run_dir: Path, progress: bool = True, prepare=Non
     """Drive the streaming ``pipeline`` (``process(frame) -> events``, ``flush()``, ``result()``, ``latency``)
     over ``source`` once, collecting images into ``run_dir``. Returns ``(result, collector, seconds)``.
 
-    ``prepare(frame) -> frame`` runs on the pipeline's copy of each frame in a second thread between the
-    decoding thread and the pipeline (:func:`staged_frames`; e.g. the conversion to the working size and the
-    motion estimation). Recent frames are kept decoded and encoded as JPEG only when written,
-    unless ``latency + margin`` of them would exceed ``RAW_BUFFER_BYTES``: then the decoding thread encodes
-    every frame (full size and thumbnail). The thumbnail archive takes every ``SPARSE_ARCHIVE_STRIDE``-th frame
-    from the start when the pipeline exposes ``key_model_frames`` (it is only a fallback then), every frame
-    otherwise. Whether it returns or raises, the threads have stopped and the source is closed.
+    The source is read :func:`~keyshot_torch.sources.open.thinned` to the pipeline's ``stride`` (1 when it has
+    none) and, when the pipeline states its ``working_size``, a video's analysed frames come at that gray size
+    with their full image converted only when written. ``prepare(frame) -> frame`` runs on the pipeline's copy of
+    each frame in a second thread between the decoding thread and the pipeline (:func:`staged_frames`; e.g. the
+    conversion to the working size and the motion estimation). Recent analysed frames are kept decoded and encoded
+    as JPEG only when written, unless ``latency + margin`` frames' worth of them would exceed
+    ``RAW_BUFFER_BYTES``: then the decoding thread encodes every analysed frame (full size and thumbnail). The
+    thumbnail archive takes every ``SPARSE_ARCHIVE_STRIDE``-th frame from the start when the pipeline exposes
+    ``key_model_frames`` (it is only a fallback then), every frame otherwise. Whether it returns or raises, the threads have stopped and the source is closed.
     """
-    recent = int(pipeline.latency) + BUFFER_MARGIN
+    stride = int(getattr(pipeline, "stride", 1))
+    recent = -(-(int(pipeline.latency) + BUFFER_MARGIN) // stride)  # analysed frames: the others are never kept
     reports_key_models = getattr(pipeline, "key_model_frames", None) is not None
     keeper = FrameKeeper(recent, stride=SPARSE_ARCHIVE_STRIDE if reports_key_models else 1)
     collector = _Collector(run_dir, keeper)
@@ -340,14 +360,18 @@ def run_pass(source, pipeline, run_dir: Path, progress: bool = True, prepare=Non
     count = 0
 
     def keep(frame: Frame):
-        if frame.image.nbytes * recent <= RAW_BUFFER_BYTES:
+        if frame.image is None:
+            return None
+        if full_nbytes(frame) * recent <= RAW_BUFFER_BYTES:
             return DecodedFrame(frame)
         return encode_frame(frame)
 
-    with opencv_threads(1), closing(staged_frames(source, keep, prepare)) as frames, \
+    frames_in = thinned(source, stride, getattr(pipeline, "working_size", None))
+    with opencv_threads(1), closing(staged_frames(frames_in, keep, prepare)) as frames, \
             tqdm(total=total, desc="keyshot video", unit="frame", disable=not progress) as bar:
-        for encoded, frame in frames:
-            keeper.add(encoded)
+        for kept, frame in frames:
+            if kept is not None:
+                keeper.add(kept)
             collector.handle(pipeline.process(frame), pipeline)
             count += 1
             bar.update(1)

@@ -56,17 +56,19 @@ def describe_detector(name: Literal["adaptive", "content"]) -> str:
     return f"{_CLASS_NAMES[name]}({params})"
 
 
-def video_boundaries(video_path: str | Path, detector: Literal["adaptive", "content"] = "adaptive"
-                     ) -> tuple[list[int], int]:
+def video_boundaries(video_path: str | Path, detector: Literal["adaptive", "content"] = "adaptive",
+                     backend: Literal["opencv", "pyav"] = "opencv") -> tuple[list[int], int]:
     """``(boundaries, frames)``: scene start frames (0 excluded) found by ``detector`` in a video file, and
-    the number of frames PySceneDetect processed."""
+    the number of frames PySceneDetect processed. ``backend``: PySceneDetect's default OpenCV reader, or its
+    PyAV one with PyAV's frame and slice threading (``threading_mode="AUTO"``)."""
     scenedetect = _scenedetect()
     detector_class = _detector_class(detector)
     video_path = Path(video_path)
     if not video_path.is_file():
         raise InputError(f"{video_path}: video file not found")
     try:
-        video = scenedetect.open_video(str(video_path))
+        options = {"threading_mode": "AUTO"} if backend == "pyav" else {}
+        video = scenedetect.open_video(str(video_path), backend=backend, **options)
     except scenedetect.VideoOpenFailure as exc:
         raise InputError(f"{video_path}: PySceneDetect cannot open this video ({exc})") from None
     manager = scenedetect.SceneManager()

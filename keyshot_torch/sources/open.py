@@ -1,8 +1,9 @@
 """``open_sequence``: one entry point for a EuRoC folder, a video file or a folder of images."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
-from typing import Iterator, Protocol, runtime_checkable
+from typing import Iterable, Iterator, Protocol, runtime_checkable
 
 from ..errors import InputError
 from ..types import Frame
@@ -45,3 +46,22 @@ def open_sequence(path: str | Path, *, resize: tuple[int, int] | None = None, gr
             return EurocSequence(path, gray=True if gray is None else gray, allow_missing_cam0=allow_missing)
         return ImageFolderSource(path, fps=fps, resize=resize, gray=bool(gray))
     return VideoSource(path, resize=resize, gray=bool(gray))
+
+
+def thinned(source: Iterable[Frame], every: int = 1, gray_size: tuple[int, int] | None = None) -> Iterator[Frame]:
+    """Every frame of ``source`` in order, with pixels only at positions 0, every, 2 * every, ...; the others come
+    with ``image`` None: not read (image folders, EuRoC) or decoded but not converted (video files).
+
+    A video's converted frames are gray at ``gray_size`` when it is given, with their full image on demand
+    (:meth:`VideoSource.frames`); other sources ignore ``gray_size``.
+    """
+    if not (isinstance(every, int) and every >= 1):
+        raise InputError(f"thinned: expected every >= 1, got {every!r}")
+    if isinstance(source, VideoSource):
+        return source.frames(every, gray_size)
+    if isinstance(source, ImageFolderSource):
+        return (Frame(i, int(t), source.image(i) if i % every == 0 else None) for i, t in enumerate(source.t_ns))
+    if isinstance(source, EurocSequence):
+        return (Frame(i, int(t), source.image("cam0", i) if i % every == 0 else None, source.imu_before(i))
+                for i, t in enumerate(source.cam0_t_ns))
+    return (frame if i % every == 0 else replace(frame, image=None) for i, frame in enumerate(source))

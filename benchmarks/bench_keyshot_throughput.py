@@ -152,6 +152,28 @@ def synthetic_inputs(folder: Path) -> tuple[Path, Path]:
     return folder, video
 
 
+def long_video(path: Path, loops: int = 4) -> Path:
+    """The real video played forward and backward ``loops`` times (1120 frames, 56 s at 20 fps), written once as
+    H.264 yuv420p (what phones record): a clip long enough that the report's fixed cost stops dominating."""
+    if path.is_file():
+        return path
+    import av
+
+    from keyshot_torch.sources.video import VideoSource
+
+    frames = [f.image for f in VideoSource(REAL_VIDEO)]
+    tmp = path.with_name(path.stem + ".tmp-" + path.suffix.lstrip("."))
+    with av.open(str(tmp), "w", format="mp4") as container:
+        stream = container.add_stream("libx264", rate=20, options={"crf": "20", "preset": "fast"})
+        stream.width, stream.height, stream.pix_fmt = frames[0].shape[1], frames[0].shape[0], "yuv420p"
+        for k in range(loops):
+            for image in frames if k % 2 == 0 else frames[::-1]:
+                container.mux(stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")))
+        container.mux(stream.encode())
+    tmp.rename(path)
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--synthetic", type=Path, default=Path(tempfile.gettempdir()) / "keyshot-bench-synth-seed1",
@@ -164,6 +186,8 @@ def main() -> None:
     inputs = []
     if REAL_VIDEO.is_file():
         inputs.append(("cockatoo_handheld.mp4", REAL_VIDEO.resolve(), None))
+        long = long_video(args.synthetic.with_name("cockatoo_x4_yuv420p.mp4"))
+        inputs.append(("cockatoo x4 (H.264 yuv420p)", long, None))
     else:
         print(f"skipping the real video: {REAL_VIDEO} is absent")
     euroc, mjpg = synthetic_inputs(args.synthetic)

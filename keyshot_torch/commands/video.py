@@ -475,6 +475,7 @@ def write_video_run(source, pipeline, out_dir: str | Path, *, input_path: str | 
             "keyframes": len(result.keyframes),
             "loop_closures": len(result.loop_closures),
             "key_models": len(result.key_model_frames),
+            "analysed_every": int(getattr(pipeline, "stride", 1)),
             "latency_frames": int(pipeline.latency),
             "seconds": seconds,
             "frames_per_second": result.frames / seconds if seconds > 0 else 0.0,

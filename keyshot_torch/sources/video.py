@@ -130,6 +130,9 @@ class VideoSource:
 
     def _open(self) -> av.container.InputContainer:
         """The opened container (the caller closes it); InputError unless it has a video stream."""
+        # FFmpeg's warnings (e.g. swscale's "deprecated pixel format" for MJPEG's full-range YUV) would print
+        # through the progress bar; its errors still print.
+        av.logging.set_libav_level(av.logging.ERROR)
         try:
             container = av.open(str(self.path))
         except av.FFmpegError as error:

@@ -60,8 +60,9 @@ BUFFER_MARGIN = 8
 PREFETCH_FRAMES = 8
 RAW_BUFFER_BYTES = 512 * 2**20
 """The recent frames are kept decoded (and JPEG-encoded only when one is needed) while they fit in this."""
-SPARSE_ARCHIVE_STRIDE = 16
-"""Archive stride when the pipeline reports its key models (their thumbnails are then taken at once)."""
+SPARSE_ARCHIVE_STRIDE = 64
+"""Archive stride when the pipeline reports its key models (their thumbnails are then taken at once, so the
+archive is only a fallback: each archived thumbnail of a 720p video costs about 6 ms on the pipeline's thread)."""
 
 
 def _bgr(image: np.ndarray) -> np.ndarray:

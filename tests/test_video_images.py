@@ -13,7 +13,7 @@ from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.sources import video as video_module
 from keyshot_torch.sources.euroc import EurocSequence
 from keyshot_torch.sources.images import ImageFolderSource, natural_key
-from keyshot_torch.sources.open import FrameSource, open_sequence
+from keyshot_torch.sources.open import FrameSource, open_sequence, thinned
 from keyshot_torch.sources.video import VideoFrame, VideoSource
 from keyshot_torch.types import Frame
 
@@ -315,3 +315,53 @@ def test_open_sequence_euroc():
         assert len(seq) == 95 and seq.resize is None
     first = next(itertools.islice(iter(seq), 1))
     assert first.image.shape == (480, 752) and seq.summary()["format"] == "euroc"
+
+
+# ------------------------------------------------------------------------------------------- thinned
+
+def _same_frames_thinned(source, every: int) -> list:
+    """thinned(source, every) against plain iteration: same indices and times, images only on the stride."""
+    full, thin = list(source), list(thinned(source, every))
+    assert [(f.index, f.t_ns) for f in thin] == [(f.index, f.t_ns) for f in full]
+    for position, (a, b) in enumerate(zip(full, thin)):
+        if position % every:
+            assert b.image is None
+        else:
+            np.testing.assert_array_equal(a.image, b.image)
+    return thin
+
+
+def test_thinned_image_folder_reads_only_the_analysed_images(tmp_path, monkeypatch):
+    write_images(tmp_path / "f", [f"{i}.png" for i in range(7)])
+    source = ImageFolderSource(tmp_path / "f")
+    _same_frames_thinned(source, 3)
+    read = []
+    real = ImageFolderSource.image
+    monkeypatch.setattr(ImageFolderSource, "image", lambda self, i: read.append(i) or real(self, i))
+    list(thinned(source, 3))
+    assert read == [0, 3, 6]
+
+
+def test_thinned_video_and_plain_iterables(tmp_path):
+    write_video(tmp_path / "a.avi", n=7)
+    _same_frames_thinned(VideoSource(tmp_path / "a.avi"), 2)
+    frames = list(VideoSource(tmp_path / "a.avi"))
+    _same_frames_thinned(frames, 4)  # any iterable of frames
+    assert [f.image is None for f in thinned(frames, 1)] == [False] * 7
+    small = list(thinned(VideoSource(tmp_path / "a.avi"), 3, gray_size=(32, 24)))
+    assert [f.image.shape if f.image is not None else None for f in small] == [(24, 32), None, None] * 2 + [(24, 32)]
+    for bad in (0, -1, 1.5):
+        with pytest.raises(InputError, match="every"):
+            thinned(frames, bad)
+
+
+@pytest.mark.skipif(not (MICRO / "mav0").is_dir(), reason=f"real EuRoC data absent: {MICRO}")
+def test_thinned_euroc_keeps_the_imu_of_every_frame():
+    seq = open_sequence(MICRO)
+    frames = list(itertools.islice(seq.frames(), 12))
+    thin = list(itertools.islice(thinned(seq, 2), 12))
+    assert [f.image is None for f in thin] == [False, True] * 6
+    for a, b in zip(frames, thin):
+        assert (a.index, a.t_ns) == (b.index, b.t_ns)
+        np.testing.assert_array_equal(a.imu.t_ns, b.imu.t_ns)
+    np.testing.assert_array_equal(thin[4].image, frames[4].image)

@@ -1,15 +1,19 @@
 """Throughput of `keyshot video` end to end against decode-only and PySceneDetect's AdaptiveDetector.
 
-On the real hand-held video (``../shared/data/video/cockatoo_handheld.mp4``, 280 frames 1280x720) and on a
-synthetic investigation (generated with ``keyshot synth`` when absent; its EuRoC cam0 PNGs are also written
-once to an MJPG video so PySceneDetect, which reads video files only, sees the same frames):
+On the real hand-held video (``../shared/data/video/cockatoo_handheld.mp4``, 280 frames 1280x720 yuv444p at
+20 fps), on that clip played forward and backward four times as H.264 yuv420p (written once beside the synthetic
+folder), and on a synthetic investigation (generated with ``keyshot synth`` when absent; its EuRoC cam0 PNGs are
+also written once to an MJPG video so PySceneDetect, which reads video files only, sees the same frames):
 
-(a) decode only: OpenCV, at the native size and resized to 512x384 (area interpolation);
-(b) the key-shot pipeline alone (one thread, frames decoded and converted to the working gray size
-    beforehand); the pipeline with decoding included (decoding in one background thread, the conversion to
-    the working gray size and the motion estimation in a second, as `keyshot video` runs it), without the
-    report; and the whole `keyshot video` command with it;
-(c) PySceneDetect AdaptiveDetector (defaults) end to end: open_video + SceneManager.detect_scenes.
+(a) decode only: OpenCV (native, and resized to 512x384 with area interpolation), our ``VideoSource`` (PyAV,
+    RGB), and the pass's own reading (:func:`~keyshot_torch.sources.open.thinned`: every frame decoded, the
+    analysed ones converted straight to the working gray);
+(b) the key-shot pipeline alone (one thread, frames converted to the working gray size beforehand); the
+    pipeline with decoding included (decoding in one background thread, the motion estimation in a second, as
+    `keyshot video` runs it), without the report, at the method's 10 fps and with every frame analysed; and
+    the whole `keyshot video` command with its report;
+(c) PySceneDetect AdaptiveDetector (defaults) end to end, open_video + SceneManager.detect_scenes, with its
+    default OpenCV backend and its PyAV one (PyAV's threading on).
 
 All in one run; compare the ratios, not the absolute numbers (shared 2-core machine: the load average is
 printed before and after). The CPU time per frame (all threads of the process; PySceneDetect's and the

@@ -448,3 +448,21 @@ def test_atomic_writes_and_staged_directories(tmp_path):
     with pytest.raises(InputError, match="not a folder"):
         with staged_files(tmp_path / "file"):
             pass
+
+
+def test_unstaged_writer_writes_in_place_for_a_caller_that_stages(tmp_path):
+    cam0 = synthetic_content()[0]
+    out = tmp_path / "seq"
+    out.mkdir()
+    with EurocWriter(out, staged=False) as writer:
+        writer.write_camera("cam0", cam0)
+        writer.add_image("cam0", 7, np.zeros((48, 64), np.uint8))
+        assert writer.staging_dir == out and (out / "mav0" / "cam0" / "data" / "7.png").is_file()
+    assert [p.name for p in tmp_path.iterdir()] == ["seq"]  # no sibling staging folder
+    assert EurocSequence(out).cam0_t_ns.tolist() == [7]
+    with pytest.raises(InputError, match="not empty"):
+        EurocWriter(out, staged=False, overwrite=True)
+    with pytest.raises(RuntimeError):
+        with EurocWriter(tmp_path / "other", staged=False) as writer:
+            raise RuntimeError("boom")
+    assert (tmp_path / "other" / "mav0").is_dir()  # the caller's staging cleans up, not the writer

@@ -31,8 +31,6 @@ import torch
 import yaml
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from keyshot_torch.config import from_dict, load_yaml, save_config
 from keyshot_torch.errors import InputError, KeyshotError
@@ -133,6 +131,9 @@ class DaggerCallback(L.Callback):
 def plot_learning_curve(metrics_csv: Path, out_png: Path) -> None:
     """Losses (left axis) and F1 scores (right axis) per epoch from the CSVLogger file."""
     import csv
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib only when a curve is drawn
+    from matplotlib.figure import Figure
 
     rows = list(csv.DictReader(metrics_csv.open()))
 

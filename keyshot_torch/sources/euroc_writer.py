@@ -99,16 +99,23 @@ class EurocWriter:
         out_dir: the folder to create; it must not exist or be empty unless ``overwrite`` is set, in which
             case the old folder is replaced at :meth:`close`.
         comment: the ``comment`` written in every sensor.yaml and body.yaml.
+        staged: False writes straight into ``out_dir`` (which must be absent or empty), for a caller that
+            stages the whole folder itself (e.g. :func:`~keyshot_torch.sources.csvio.staged_directory`); then
+            :meth:`close` renames nothing and :meth:`abort` removes nothing.
 
     Call :meth:`write_camera` before :meth:`add_image` for that camera. Times must increase per camera.
     """
 
-    def __init__(self, out_dir: str | Path, *, overwrite: bool = False, comment: str = "written by keyshot_torch"):
+    def __init__(self, out_dir: str | Path, *, overwrite: bool = False, comment: str = "written by keyshot_torch",
+                 staged: bool = True):
         self.out_dir = Path(out_dir)
-        if self.out_dir.exists() and not overwrite and (not self.out_dir.is_dir() or any(self.out_dir.iterdir())):
-            raise InputError(f"{self.out_dir}: already exists and is not empty (pass overwrite=True to replace)")
-        self.staging_dir = self.out_dir.with_name(f"{self.out_dir.name}.tmp-{os.getpid()}")
-        if self.staging_dir.exists():
+        if self.out_dir.exists() and (not staged or not overwrite) and (
+                not self.out_dir.is_dir() or any(self.out_dir.iterdir())):
+            raise InputError(f"{self.out_dir}: already exists and is not empty"
+                             + (" (pass overwrite=True to replace)" if staged else ""))
+        self.staged = staged
+        self.staging_dir = self.out_dir.with_name(f"{self.out_dir.name}.tmp-{os.getpid()}") if staged else self.out_dir
+        if staged and self.staging_dir.exists():
             shutil.rmtree(self.staging_dir)
         self.mav0 = self.staging_dir / "mav0"
         self.mav0.mkdir(parents=True)
@@ -210,7 +217,8 @@ class EurocWriter:
             for name, times in self._image_t_ns.items():
                 rows = [f"{t},{t}.png" for t in times]
                 (self.mav0 / name / "data.csv").write_text("\n".join([CAMERA_HEADER] + rows) + "\n")
-            self._replace_out_dir()
+            if self.staged:
+                self._replace_out_dir()
         except BaseException:
             self.abort()
             raise
@@ -227,8 +235,9 @@ class EurocWriter:
             shutil.rmtree(old) if old.is_dir() else old.unlink()
 
     def abort(self) -> None:
-        """Remove the staging folder; ``out_dir`` is left as it was."""
-        shutil.rmtree(self.staging_dir, ignore_errors=True)
+        """Remove the staging folder; ``out_dir`` is left as it was (unstaged: as far as it was written)."""
+        if self.staged:
+            shutil.rmtree(self.staging_dir, ignore_errors=True)
         self._closed = True
 
     def __enter__(self) -> "EurocWriter":

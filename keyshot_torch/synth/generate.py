@@ -197,7 +197,7 @@ def generate_world(config: SynthConfig, out_dir: str | Path, *, config_path: str
     landmarks = sample_landmarks(world.scene, config.scene.landmarks_per_m2, config.scene.max_landmarks,
                                  rng_landmarks)
     with staged_directory(out_dir) as staging:
-        with EurocWriter(staging) as writer:
+        with EurocWriter(staging, staged=False) as writer:
             for name, camera in (("cam0", world.cam0), ("cam1", world.cam1)):
                 if camera is not None:
                     writer.write_camera(name, camera)

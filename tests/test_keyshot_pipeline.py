@@ -263,6 +263,18 @@ def test_a_faster_source_is_analysed_at_10_fps(worlds, results):
     np.testing.assert_array_equal(fast.scene_similarity[::2], slow.scene_similarity)
     assert fast.key_model_frames.tolist() == [2 * f for f in slow.key_model_frames]
     assert np.array_equal(fast.segment_of()[::2], slow.segment_of())
+    assert fast.consistency[-1] == slow.consistency[-1]  # the last frame is skipped: it holds the value
+    assert fast.similarity_matrix.dtype == slow.similarity_matrix.dtype == np.float32
+    assert fast.scene_similarity.dtype == np.float32
+    # an odd count ends on an analysed frame; measured ahead, as `keyshot video` runs it
+    ahead = KeyShotPipeline(fps=20.0)
+    for measured in [ahead.measure(f) for f in frames[:-1]]:
+        ahead.process(measured)
+        if ahead.frames % 2 == 0:
+            assert ahead.last_frame_stats["motion_flag"] == "skipped"
+    odd = ahead.result()
+    assert odd.frames == n - 1 and odd.segments[-1].end == n - 2 and odd.keyframes == fast.keyframes
+    np.testing.assert_array_equal(odd.consistency, fast.consistency[:-1])
     with pytest.raises(ShapeError, match="frame 2"):  # an analysed frame needs its image
         KeyShotPipeline(fps=20.0).process(Frame(2, 0, None))
 

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from keyshot_torch.appearance.pipeline import run_keyshot
 from keyshot_torch.appearance.result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
 from keyshot_torch.appearance.run_io import FRAME_COLUMNS, read_keyshot_run, write_keyshot_run
 from keyshot_torch.commands.video import (EncodedFrame, FrameKeeper, encode_frame, prefetch, video_command,
@@ -308,14 +309,16 @@ def test_bad_input_zero_length_image_folder(tmp_path):
 
 # ----------------------------------------------------------------------------------------- with the real pipeline
 
-def _pan_video(path: Path) -> Path:
-    """80 frames at 10 fps: a hand-held dwell on one part of a wide texture (0-29), a fast pan (30-44), a
-    dwell on another part (45-79)."""
+def _pan_video(path: Path, fps: float = 10.0) -> Path:
+    """8 s: a hand-held dwell on one part of a wide texture (0-3 s), a fast pan (3-4.5 s), a dwell on another
+    part (4.5-8 s); at 10 fps frames 0-29, 30-44 and 45-79. At a multiple of 10 fps every k-th frame is the
+    10 fps video's."""
     rng = np.random.default_rng(1)
     base = rng.integers(0, 256, (16, 90, 3), dtype=np.uint8)
     canvas = cv2.GaussianBlur(cv2.resize(base, (900, 160), interpolation=cv2.INTER_NEAREST), (7, 7), 0)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (128, 96))
-    for i in range(80):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (128, 96))
+    for k in range(round(8 * fps)):
+        i = k * 10.0 / fps  # the 10 fps frame number
         x = 20 + 3 * np.sin(i / 3) if i < 30 else 20 + (i - 30) / 15 * 700 if i < 45 else 720 + 3 * np.sin(i / 3)
         y = 30 + int(2 * np.cos(i / 5))
         writer.write(np.ascontiguousarray(canvas[y:y + 96, int(x):int(x) + 128]))
@@ -336,8 +339,6 @@ def _decoded_frames(path: Path) -> list[np.ndarray]:
 
 
 def test_video_command_end_to_end_on_a_pan(tmp_path):
-    from keyshot_torch.appearance.pipeline import run_keyshot
-
     video = _pan_video(tmp_path / "pan.avi")
     summary = video_command(video, tmp_path / "run", progress=False)
     assert summary["frames"] == 80 and summary["format"] == "video" and summary["resolution"] == [128, 96]
@@ -356,6 +357,26 @@ def test_video_command_end_to_end_on_a_pan(tmp_path):
     for relative in _referenced_files(html_text):
         assert (tmp_path / "run" / relative).is_file(), relative
     assert len(list((tmp_path / "run" / "keyshots").iterdir())) == 2  # unchosen candidates removed
+
+
+def test_video_command_analyses_a_faster_video_at_10_fps(tmp_path):
+    slow = read_keyshot_run(Path(video_command(_pan_video(tmp_path / "pan10.avi"), tmp_path / "run10",
+                                               progress=False)["out"])).result
+    video = _pan_video(tmp_path / "pan20.avi", fps=20.0)
+    summary = video_command(video, tmp_path / "run20", progress=False)
+    assert summary["frames"] == 160 and summary["analysed_every"] == 2
+    run = read_keyshot_run(tmp_path / "run20")
+    fast = run.result
+    assert fast.keyframes == tuple(2 * k for k in slow.keyframes)  # the analysed frames are the 10 fps video's
+    assert [(s.start, s.keyshot) for s in fast.segments] == [(2 * s.start, 2 * s.keyshot) for s in slow.segments]
+    assert fast.segments[-1].end == 159 and fast.motion_flags[1::2] == ("skipped",) * 80
+    np.testing.assert_array_equal(fast.consistency[::2], slow.consistency)
+    _assert_same_result(run_keyshot(video, progress=False), fast)
+    decoded = _decoded_frames(video)
+    for i, segment in enumerate(fast.segments):  # the colour image converted only when written is the frame's
+        image = cv2.imread(str(run.keyshot_images[i])).astype(float)
+        differences = [np.abs(image - frame).mean() for frame in decoded]
+        assert differences[segment.keyshot] == min(differences) < 8  # (the dwells repeat views exactly)
 
 
 def test_single_frame_gives_one_segment(tmp_path):

@@ -1,10 +1,11 @@
 """The key-shot method as one streaming pipeline (DESIGN §5): frames in, events out, a result at the end.
 
-Per frame: convert to gray and resize to the working size; estimate the motion from the previous frame
-(:class:`~keyshot_torch.appearance.motion.MotionEstimator`); warp the previous frame onto the current one and
-take the per-cell histogram intersection over the pixels that came from inside the previous frame (the
-hard-binning numbers of :func:`~keyshot_torch.appearance.histogram.grid_similarity` with ``soft=False``,
-from :class:`~keyshot_torch.appearance.cell_histograms.CellHistograms`, its numpy / OpenCV form); push that map into
+Per analysed frame (see the choice on the 10 fps working rate below): convert to gray and resize to the working
+size; estimate the motion from the previous analysed frame
+(:class:`~keyshot_torch.appearance.motion.MotionEstimator`); warp that frame onto the current one and take the
+per-cell histogram intersection over the pixels that came from inside the previous frame (the hard-binning numbers
+of :func:`~keyshot_torch.appearance.histogram.grid_similarity` with ``soft=False``, from
+:class:`~keyshot_torch.appearance.cell_histograms.CellHistograms`, its numpy / OpenCV form); push that map into
 the space-time stack (:class:`~keyshot_torch.appearance.stack.SpaceTimeStack`), whose consistency feeds the
 segmenter (:class:`~keyshot_torch.appearance.segment.StreamingSegmenter`); and update the scene models
 (:class:`~keyshot_torch.appearance.scene_model.SceneModels`) with the frame's 6 x 6 histograms.
@@ -30,11 +31,13 @@ Choices:
   counted, which is what makes a decoder that skips their conversion worthwhile (`keyshot video`). Key-frames,
   key-shots and loop closures are analysed frames; a segment runs from its first analysed frame to the frame
   before the next segment's; the result has a row for every frame (:meth:`KeyShotPipeline.result`).
-* Frame numbers in events and in the result are positions in the processed stream (0..N-1).
+* Frame numbers in events and in the result are positions in the processed stream (0..N-1); key-frames,
+  key-shots, loop closures and key models are multiples of ``stride``.
 * Memory is bounded by the stack's ring buffer of ``2δ + 1`` similarity maps and motions; what grows with
   the length of the video is the result itself: O(N) per-frame scalars, the key models and their per-frame
-  similarities (``scene_similarity``, ``(N, M)``), and, for the ``(K, N)`` similarity matrix, each frame's
-  6 x 6 x 16 scene histogram as float16 (1.1 kB a frame, 41 MB an hour at 10 fps).
+  similarities (``scene_similarity``, ``(N, M)``), and, for the ``(K, N)`` similarity matrix, each analysed
+  frame's 6 x 6 x 16 scene histogram as float16 (1.1 kB, 41 MB an hour at 10 fps). Both matrices are float32
+  and widened to all N frames by :meth:`KeyShotPipeline.result` (an hour at 30 fps with 1000 key-frames: 430 MB).
 
 Latency: an event about frame t is emitted while frame ``t + latency`` is processed at the latest, with
 ``latency = stride * (δ + segmenter latency)`` (revisits are reported at once).
@@ -242,17 +245,22 @@ class KeyShotPipeline:
         return KeyShotEvent(event.kind, self._frame(event.frame), loop_closure=closure)
 
     def _spread(self, values: np.ndarray) -> np.ndarray:
-        """Per-analysed-frame ``values`` ``(A, ...)`` as per-frame ``(N, ...)``: linear between the analysed frames
-        around each frame, held after the last one (an analysed frame's own value is kept exactly, NaN too)."""
+        """Per-analysed-frame ``values`` ``(A, ...)`` as per-frame ``(N, ...)`` of the same dtype: an analysed frame
+        keeps its value, a frame between two analysed ones is linear between them, a frame after the last
+        analysed one holds its value (NaN stays NaN next to NaN)."""
         values = np.asarray(values)
-        if self.stride == 1 or len(values) == 0:
+        stride, count = self.stride, len(values)
+        if stride == 1 or count == 0:
             return values
-        positions = np.arange(self.frames)
-        left = positions // self.stride
-        right = np.minimum(left + 1, len(values) - 1)
-        weight = ((positions % self.stride) / self.stride).reshape((-1,) + (1,) * (values.ndim - 1))
-        blended = (1.0 - weight) * values[left] + weight * values[right]
-        return np.where(weight == 0, values[left], blended)
+        out = np.empty((self.frames,) + values.shape[1:], values.dtype)
+        out[::stride] = values
+        for offset in range(1, stride):
+            between = out[offset::stride]  # frames offset, stride + offset, ...: after analysed 0, 1, ...
+            inner = min(len(between), count - 1)
+            weight = offset / stride
+            between[:inner] = (1.0 - weight) * values[:inner] + weight * values[1:inner + 1]
+            between[inner:] = values[count - 1]
+        return out
 
     @property
     def frames(self) -> int:
@@ -271,12 +279,16 @@ class KeyShotPipeline:
 
     @property
     def last_frame_stats(self) -> dict:
-        """The latest analysed frame's ``mean_similarity``, ``motion_confidence``, ``motion_flag`` and the number
-        of ``key_models`` so far (empty before the first frame)."""
+        """The latest frame's ``mean_similarity``, ``motion_confidence``, ``motion_flag`` and the number of
+        ``key_models`` so far (empty before the first frame); a frame the pipeline did not analyse has the flag
+        :data:`SKIPPED`, confidence 0 and the mean similarity of the analysed frame before it."""
         if not self._flags:
             return {}
-        return {"mean_similarity": self._mean_similarity[-1], "motion_confidence": self._confidence[-1],
-                "motion_flag": self._flags[-1], "key_models": len(self._scene.key_model_frames)}
+        analysed = self.analyses(self.frames - 1)
+        return {"mean_similarity": self._mean_similarity[-1],
+                "motion_confidence": self._confidence[-1] if analysed else 0.0,
+                "motion_flag": self._flags[-1] if analysed else SKIPPED,
+                "key_models": len(self._scene.key_model_frames)}
 
     def measure(self, frame: Frame) -> MeasuredFrame:
         """The first stage of :meth:`process`, for a thread running ahead of it: the frame at the working gray size
@@ -375,7 +387,7 @@ class KeyShotPipeline:
         histograms = np.stack(self._scene_histograms) if self._flags else np.zeros((0,) + self._scene_shape(),
                                                                                    np.float16)
         matrix = appearance_similarity_matrix(histograms[list(segmenter.keyframes)], histograms)
-        analysed = np.array([self.analyses(i) for i in range(n)], dtype=bool)
+        analysed = np.arange(n) % self.stride == 0
         motion = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
         motion[analysed] = np.asarray(self._motion_params, dtype=np.float64).reshape(-1, 4)
         confidence = np.zeros(n)

@@ -48,9 +48,13 @@ class KeyShotEvent:
 class KeyShotResult:
     """The key-shot method's output for a whole sequence.
 
+    Every frame has a row; a frame the pipeline did not analyse (between analysed ones, see
+    ``KeyShotConfig.analysis_rate_hz``) has the identity motion, the flag ``"skipped"``, confidence 0, and its
+    similarities and consistency interpolated from the analysed frames around it.
+
     Shape:
-        t_ns: ``(N,)`` int64; motion: ``(N, 4)`` per-frame ``(a, b, tx, ty)`` of the previous -> current
-        similarity (identity for frame 0); motion_confidence: ``(N,)``; mean_similarity: ``(N,)`` mean over the
+        t_ns: ``(N,)`` int64; motion: ``(N, 4)`` per-frame ``(a, b, tx, ty)`` of the previous analysed ->
+        current similarity (identity for frame 0); motion_confidence: ``(N,)``; mean_similarity: ``(N,)`` mean over the
         grid of the frame-to-frame cell similarity; consistency: ``(N,)``; similarity_matrix: ``(K, N)``
         key-frames x frames appearance similarity; scene_similarity: ``(N, M)`` scene-model similarity of each
         frame to the M key models (NaN before a key model exists); key_model_frames: ``(M,)`` the frame each

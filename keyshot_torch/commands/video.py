@@ -349,12 +349,15 @@ def run_pass(source, pipeline, run_dir: Path, progress: bool = True, prepare=Non
     as JPEG only when written, unless ``latency + margin`` frames' worth of them would exceed
     ``RAW_BUFFER_BYTES``: then the decoding thread encodes every analysed frame (full size and thumbnail). The
     thumbnail archive takes every ``SPARSE_ARCHIVE_STRIDE``-th frame from the start when the pipeline exposes
-    ``key_model_frames`` (it is only a fallback then), every frame otherwise. Whether it returns or raises, the threads have stopped and the source is closed.
+    ``key_model_frames`` (it is only a fallback then), every analysed frame otherwise. Whether it returns or
+    raises, the threads have stopped and the source is closed.
     """
     stride = int(getattr(pipeline, "stride", 1))
     recent = -(-(int(pipeline.latency) + BUFFER_MARGIN) // stride)  # analysed frames: the others are never kept
     reports_key_models = getattr(pipeline, "key_model_frames", None) is not None
-    keeper = FrameKeeper(recent, stride=SPARSE_ARCHIVE_STRIDE if reports_key_models else 1)
+    # archived frames are analysed ones: a multiple of the pipeline's stride near SPARSE_ARCHIVE_STRIDE
+    archive_stride = stride * max(1, round(SPARSE_ARCHIVE_STRIDE / stride)) if reports_key_models else stride
+    keeper = FrameKeeper(recent, stride=archive_stride)
     collector = _Collector(run_dir, keeper)
     total = len(source) if hasattr(source, "__len__") and len(source) > 0 else None
     started = time.perf_counter()

@@ -20,6 +20,13 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 MIN_NAME_STEP_NS = 1_000_000
 
 
+def check_every(every) -> int:
+    """Validate a thinning stride: an integer >= 1 (bools refused)."""
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise InputError(f"every: expected an integer >= 1, got {every!r}")
+    return int(every)
+
+
 def check_resize(resize) -> tuple[int, int] | None:
     """Validate a ``(width, height)`` resize argument (None keeps the native size)."""
     if resize is None:

@@ -8,7 +8,7 @@ from typing import Iterable, Iterator, Protocol, runtime_checkable
 from ..errors import InputError
 from ..types import Frame
 from .euroc import EurocSequence
-from .images import ImageFolderSource
+from .images import ImageFolderSource, check_every
 from .video import VideoSource
 
 
@@ -55,8 +55,7 @@ def thinned(source: Iterable[Frame], every: int = 1, gray_size: tuple[int, int] 
     A video's converted frames are gray at ``gray_size`` when it is given, with their full image on demand
     (:meth:`VideoSource.frames`); other sources ignore ``gray_size``.
     """
-    if not (isinstance(every, int) and every >= 1):
-        raise InputError(f"thinned: expected every >= 1, got {every!r}")
+    every = check_every(every)
     if isinstance(source, VideoSource):
         return source.frames(every, gray_size)
     if isinstance(source, ImageFolderSource):

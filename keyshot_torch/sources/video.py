@@ -28,7 +28,7 @@ from av.video.reformatter import VideoReformatter
 
 from ..errors import InputError
 from ..types import Frame
-from .images import check_resize
+from .images import check_every, check_resize
 
 DEFAULT_FPS = 30.0  # used when the container does not state a frame rate
 
@@ -54,9 +54,10 @@ class VideoFrame(Frame):
 
     def full_image(self) -> np.ndarray:
         """``(H, W, 3)`` RGB or ``(H, W)`` gray uint8, as ``VideoSource.__iter__`` yields for this frame."""
+        decoded = self._decoded  # read first: a concurrent call sets _full before it drops _decoded
         if self._full is None:
             # Frozen dataclass: the cache is written past the freeze; the decoded picture is released.
-            object.__setattr__(self, "_full", self._source._full_image(self._decoded))
+            object.__setattr__(self, "_full", self._source._full_image(decoded))
             object.__setattr__(self, "_decoded", None)
         return self._full
 
@@ -81,8 +82,8 @@ def _frame_time_ns(decoded: av.VideoFrame) -> int | None:
 
 
 def _to_array(converted: av.VideoFrame, decoded: av.VideoFrame) -> np.ndarray:
-    """A C-contiguous array that owns its pixels (``reformat`` returns ``decoded`` itself when it had
-    nothing to do, and a decoded picture may be a reference frame of the codec)."""
+    """A C-contiguous array that does not alias a codec buffer (``reformat`` returns ``decoded`` itself when it
+    had nothing to do, and a decoded picture may be a reference frame of the codec; a converted frame is new)."""
     array = converted.to_ndarray()
     return array.copy() if converted is decoded else np.ascontiguousarray(array)
 
@@ -122,6 +123,8 @@ class VideoSource:
             rate = stream.average_rate or stream.guessed_rate
             self.fps = float(rate) if rate is not None and math.isfinite(rate) and rate > 0 else DEFAULT_FPS
             self.frame_count = max(int(stream.frames or 0), 0)
+            if self.frame_count == 0 and container.duration:  # e.g. Matroska states no count: estimate it
+                self.frame_count = round(container.duration / av.time_base * self.fps)
             self.codec = stream.codec_context.name
             first = next(_decode_until_error(container, threads=False), None)
             if first is None:
@@ -131,7 +134,7 @@ class VideoSource:
     def _open(self) -> av.container.InputContainer:
         """The opened container (the caller closes it); InputError unless it has a video stream."""
         # FFmpeg's warnings (e.g. swscale's "deprecated pixel format" for MJPEG's full-range YUV) would print
-        # through the progress bar; its errors still print.
+        # through the progress bar: FFmpeg's log level is set to errors for the whole process (never restored).
         av.logging.set_libav_level(av.logging.ERROR)
         try:
             container = av.open(str(self.path))
@@ -166,9 +169,7 @@ class VideoSource:
         Raises:
             InputError: ``every < 1`` or a bad ``gray_size`` (at the call, not at the first frame).
         """
-        if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
-            raise InputError(f"every: expected an integer >= 1, got {every!r}")
-        return self._frames(int(every), _check_gray_size(gray_size))
+        return self._frames(check_every(every), _check_gray_size(gray_size))
 
     def _frames(self, every: int, gray_size: tuple[int, int] | None) -> Iterator[Frame]:
         period_ns = 1e9 / self.fps

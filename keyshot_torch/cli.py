@@ -180,11 +180,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip EuRoC cam0 rows whose image file is missing instead of failing")
 
     p = add("video", cmd_video, "The key-shot method on a video file, image folder or EuRoC folder (cam0): "
-            "segments, key-shots, key-frames, revisits; writes keyshots.json, frames.csv, images, plots, report.html.")
+            "segments, key-shots, key-frames, revisits; writes keyshots.json, frames.csv, images, plots, report.html. "
+            "The method works at its published 10 fps: a faster source is analysed every k-th frame (20 fps: every "
+            "2nd); set analysis_rate_hz: null in the config to analyse every frame.")
     p.add_argument("input", type=Path, metavar="INPUT")
     p.add_argument("--out", type=Path, required=True, help="run folder (must not exist or be empty)")
     p.add_argument("--config", type=Path, default=None,
-                   help="YAML of KeyShotConfig (default: the method's published values)")
+                   help="YAML of KeyShotConfig, e.g. 'analysis_rate_hz: null' or 'appearance: {grid: [16, 12]}' "
+                        "(default: the method's published values)")
     p.add_argument("--overwrite", action="store_true", help="replace the run folder if it exists")
 
     p = add("score", cmd_score, "Score key-shot runs against labels.json (segment boundaries, revisits) beside "

@@ -163,19 +163,21 @@ def long_video(path: Path, loops: int = 4) -> Path:
         return path
     import av
 
+    from keyshot_torch.sources.csvio import write_atomic
     from keyshot_torch.sources.video import VideoSource
 
     frames = [f.image for f in VideoSource(REAL_VIDEO)]
-    tmp = path.with_name(path.stem + ".tmp-" + path.suffix.lstrip("."))
-    with av.open(str(tmp), "w", format="mp4") as container:
-        stream = container.add_stream("libx264", rate=20, options={"crf": "20", "preset": "fast"})
-        stream.width, stream.height, stream.pix_fmt = frames[0].shape[1], frames[0].shape[0], "yuv420p"
-        for k in range(loops):
-            for image in frames if k % 2 == 0 else frames[::-1]:
-                container.mux(stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")))
-        container.mux(stream.encode())
-    tmp.rename(path)
-    return path
+
+    def write(tmp: Path) -> None:
+        with av.open(str(tmp), "w", format="mp4") as container:
+            stream = container.add_stream("libx264", rate=20, options={"crf": "20", "preset": "fast"})
+            stream.width, stream.height, stream.pix_fmt = frames[0].shape[1], frames[0].shape[0], "yuv420p"
+            for k in range(loops):
+                for image in frames if k % 2 == 0 else frames[::-1]:
+                    container.mux(stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")))
+            container.mux(stream.encode())
+
+    return write_atomic(path, write)
 
 
 def main() -> None:
@@ -229,11 +231,12 @@ def main() -> None:
     print("\nratios (frames/s of the key-shot pipeline end to end divided by ...)")
     for name, results in rows:
         ours = results["keyshot pipeline (decode incl.)"]
+        every = results["keyshot pipeline, every frame"]
         print(f"  {name}: / decode native {ours / results['decode (OpenCV, native)']:.3f}, "
               f"/ decode+resize {ours / results['decode + resize 512x384']:.3f}, "
               f"/ PySceneDetect adaptive {ours / results['PySceneDetect AdaptiveDetector']:.3f} "
               f"(PyAV backend {ours / results['PySceneDetect Adaptive, PyAV']:.3f}); every frame analysed / "
-              f"PySceneDetect {results['keyshot pipeline, every frame'] / results['PySceneDetect AdaptiveDetector']:.3f}; "
+              f"PySceneDetect {every / results['PySceneDetect AdaptiveDetector']:.3f}; "
               f"with report / PySceneDetect "
               f"{results['keyshot video (with report)'] / results['PySceneDetect AdaptiveDetector']:.3f}")
 

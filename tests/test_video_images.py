@@ -113,10 +113,10 @@ def test_frames_thin_and_convert_to_small_gray(tmp_path):
     write_video(tmp_path / "a.avi", n=10, size=(64, 48))
     source = VideoSource(tmp_path / "a.avi", resize=(32, 24))
     full = list(source)
-    thinned = list(source.frames(every=3))
-    assert [(f.index, f.t_ns) for f in thinned] == [(f.index, f.t_ns) for f in full]
-    assert [f.image is None for f in thinned] == [i % 3 != 0 for i in range(10)]
-    for f in thinned[::3]:
+    thin = list(source.frames(every=3))
+    assert [(f.index, f.t_ns) for f in thin] == [(f.index, f.t_ns) for f in full]
+    assert [f.image is None for f in thin] == [i % 3 != 0 for i in range(10)]
+    for f in thin[::3]:
         assert type(f) is Frame and np.array_equal(f.image, full[f.index].image)
 
     small = list(source.frames(every=2, gray_size=(16, 12)))

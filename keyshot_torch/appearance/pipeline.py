@@ -424,24 +424,29 @@ class KeyShotPipeline:
                 "segment": {k: getattr(params, k) for k in params.__dataclass_fields__}}
 
 
+def pipeline_for(source, config: KeyShotConfig | None = None) -> KeyShotPipeline:
+    """A pipeline at ``config.fps`` when set, else at the source's ``fps`` when it has a positive one, else 10."""
+    config = config or KeyShotConfig()
+    fps = config.fps
+    if fps is None:
+        source_fps = getattr(source, "fps", None)
+        fps = float(source_fps) if source_fps and np.isfinite(source_fps) and source_fps > 0 else None
+    return KeyShotPipeline(config, fps)
+
+
 def run_keyshot(source: Iterable[Frame] | str | Path, config: KeyShotConfig | None = None,
                 progress: bool = True) -> KeyShotResult:
     """Run the key-shot method over a whole source (a path is opened with ``open_sequence``), read as
     `keyshot video` reads it (:func:`~keyshot_torch.sources.open.thinned` to the pipeline's stride and working
     size), so both give the same result.
 
-    The frame rate is ``config.fps`` when set, else the source's ``fps`` when it has a positive one, else 10.
+    The frame rate is chosen by :func:`pipeline_for`.
     """
     from ..sources.open import open_sequence, thinned
 
     if isinstance(source, (str, Path)):
         source = open_sequence(source)
-    config = config or KeyShotConfig()
-    fps = config.fps
-    if fps is None:
-        source_fps = getattr(source, "fps", None)
-        fps = float(source_fps) if source_fps and np.isfinite(source_fps) and source_fps > 0 else None
-    pipeline = KeyShotPipeline(config, fps)
+    pipeline = pipeline_for(source, config)
     total = len(source) if hasattr(source, "__len__") else None
     frames = thinned(source, pipeline.stride, pipeline.working_size)
     for frame in tqdm(frames, total=total, desc="key-shots", unit="frame", disable=not progress):

@@ -423,12 +423,9 @@ def keyshot_pipeline_for(source, config=None):
     fixes one), and its first stage (:meth:`~keyshot_torch.appearance.pipeline.KeyShotPipeline.measure`: the
     conversion of a frame to the working gray size and the motion estimation), for :func:`run_pass` to run in
     a thread ahead of the pipeline; the frames it returns must be processed in order."""
-    from ..appearance.keyshot_config import KeyShotConfig
-    from ..appearance.pipeline import KeyShotPipeline
+    from ..appearance.pipeline import pipeline_for
 
-    config = config or KeyShotConfig()
-    fps = config.fps if config.fps is not None else getattr(source, "fps", None)
-    pipeline = KeyShotPipeline(config, fps if fps and np.isfinite(fps) and fps > 0 else None)
+    pipeline = pipeline_for(source, config)
     return pipeline, pipeline.measure
 
 

@@ -82,8 +82,9 @@ def keyshot_pipeline(path: Path, config=None) -> int:
     """The streaming pipeline over the source as `keyshot video` drives it, without writing anything: decoding in
     one thread (thinned to the pipeline's stride, a video's analysed frames straight to the working gray size),
     the motion estimation in a second, the rest here."""
-    from keyshot_torch.commands.video import keyshot_pipeline_for, opencv_threads, staged_frames
+    from keyshot_torch.commands.video import keyshot_pipeline_for
     from keyshot_torch.sources.open import open_sequence, thinned
+    from keyshot_torch.stream import opencv_threads, staged_frames
 
     source = open_sequence(path)
     pipeline, prepare = keyshot_pipeline_for(source, config)
@@ -110,9 +111,10 @@ def decode_thinned(path: Path) -> int:
 def keyshot_analysis(path: Path) -> tuple[float, float, int]:
     """``(seconds, cpu_seconds, frames)`` of the pipeline alone, on one thread, over frames decoded and converted
     to the working gray size beforehand."""
-    from keyshot_torch.appearance.pipeline import to_working_gray
-    from keyshot_torch.commands.video import keyshot_pipeline_for, opencv_threads
+    from keyshot_torch.commands.video import keyshot_pipeline_for
+    from keyshot_torch.keyshot.pipeline import to_working_gray
     from keyshot_torch.sources.open import open_sequence
+    from keyshot_torch.stream import opencv_threads
     from keyshot_torch.types import Frame
 
     source = open_sequence(path)
@@ -163,7 +165,7 @@ def long_video(path: Path, loops: int = 4) -> Path:
         return path
     import av
 
-    from keyshot_torch.sources.csvio import write_atomic
+    from keyshot_torch.files import write_atomic
     from keyshot_torch.sources.video import VideoSource
 
     frames = [f.image for f in VideoSource(REAL_VIDEO)]
@@ -199,7 +201,7 @@ def main() -> None:
     euroc, mjpg = synthetic_inputs(args.synthetic)
     inputs.append(("synthetic (MJPG of cam0)", mjpg, euroc))
 
-    from keyshot_torch.appearance.keyshot_config import KeyShotConfig
+    from keyshot_torch.keyshot.config import KeyShotConfig
 
     every_frame = KeyShotConfig(analysis_rate_hz=None)
     rows = []

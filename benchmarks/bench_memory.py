@@ -51,7 +51,7 @@ def synthetic_frames(n: int, seed: int = 0):
 
 
 def bench_pipeline(frames: int, every: int) -> None:
-    from keyshot_torch.appearance.pipeline import KeyShotPipeline
+    from keyshot_torch.keyshot.pipeline import KeyShotPipeline
 
     pipeline = KeyShotPipeline(fps=10.0)
     rows = []

@@ -1,20 +1,12 @@
-"""``python -m export CHECKPOINT --out FILE.onnx`` (also ``keyshot export``): export the policy, check parity."""
+"""``python -m export CHECKPOINT --out FILE.onnx``: the same as ``keyshot export``."""
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-from pathlib import Path
 
 from keyshot_torch.errors import KeyshotError
 
-from .onnx import export_policy_with_report, parity_summary
-
-
-def export_command(checkpoint: str | Path, out_path: str | Path, threshold: float = 0.5, dynamo: bool = True) -> str:
-    """Export and return a one-line summary (file, size, parity)."""
-    path, report = export_policy_with_report(checkpoint, out_path, threshold=threshold, dynamo=dynamo)
-    return f"{path} ({os.path.getsize(path) / 1024:.1f} KiB); {parity_summary(report)}"
+from .onnx import export_command
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,8 +27,19 @@ import torch
 
 from keyshot_torch.errors import InputError
 from keyshot_torch.policy.features import FEATURE_NAMES
-from keyshot_torch.policy.runtime import (INPUT_NAMES, META_CONFIG_HASH, META_FEATURE_NAMES, META_MEAN, META_STATE_SIZE,
-                                          META_STD, META_VERSION, OUTPUT_NAMES, OnnxPolicy, TorchPolicy, read_bundle)
+from keyshot_torch.policy.runtime import (
+    INPUT_NAMES,
+    META_CONFIG_HASH,
+    META_FEATURE_NAMES,
+    META_MEAN,
+    META_STATE_SIZE,
+    META_STD,
+    META_VERSION,
+    OUTPUT_NAMES,
+    OnnxPolicy,
+    TorchPolicy,
+    read_bundle,
+)
 
 PARITY_ATOL = 1e-5
 OPSET = 20
@@ -174,3 +185,8 @@ def parity_summary(report: ParityReport) -> str:
             f"(batch of 2: {report.batch_max_abs_difference:.2e}), decisions "
             f"{'identical' if report.decisions_equal else 'DIFFERENT'} ({report.keyframes_torch} key-frames)")
 
+
+def export_command(checkpoint: str | Path, out_path: str | Path, threshold: float = 0.5, dynamo: bool = True) -> str:
+    """Export and return a one-line summary (file, size, parity)."""
+    path, report = export_policy_with_report(checkpoint, out_path, threshold=threshold, dynamo=dynamo)
+    return f"{path} ({os.path.getsize(path) / 1024:.1f} KiB); {parity_summary(report)}"

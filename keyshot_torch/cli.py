@@ -105,14 +105,14 @@ def cmd_reconstruct(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    from training.__main__ import train_command
+    from training.run import train_command
 
     metrics = train_command(args.config, args.out, progress=not args.quiet)
     _print_summary({k: v for k, v in metrics.items() if isinstance(v, (int, float, str))})
 
 
 def cmd_export(args: argparse.Namespace) -> None:
-    from export.__main__ import export_command
+    from export.onnx import export_command
 
     print(export_command(args.checkpoint, args.out, threshold=args.threshold))
 

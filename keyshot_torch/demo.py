@@ -32,7 +32,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .errors import InputError
-from .report.html import href, summary_table
+from .keyshot.report import href, summary_table
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 TRAIN_CONFIG = Path("configs/train/demo.yaml")
@@ -105,8 +105,8 @@ def _worlds(out: Path, progress: bool) -> tuple[Path, Path]:
 
 def _longest_segment_keyframes(run_dir: Path, world: Path, out_csv: Path) -> dict:
     """Write the key-frames of the run's longest segment as ``keyframes.csv``; return the segment."""
-    from .commands.select import write_keyframes_csv
     from .sources.euroc import EurocSequence
+    from .sources.keyframes_csv import write_keyframes_csv
     from .types import Decision
 
     run = json.loads((run_dir / "keyshots.json").read_text())
@@ -118,8 +118,8 @@ def _longest_segment_keyframes(run_dir: Path, world: Path, out_csv: Path) -> dic
 
 
 def _policy(out: Path, progress: bool) -> tuple[dict, str]:
-    from export.__main__ import export_command
-    from training.__main__ import train_command
+    from export.onnx import export_command
+    from training.run import train_command
 
     with _in_project():  # the training config names its synth configs relative to the project
         metrics = train_command(_project_file(TRAIN_CONFIG), out / "policy", progress=progress,

@@ -16,16 +16,24 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import PROJECT_ROOT, shared_path
 from keyshot_torch.commands.ablate import ablate_command
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation import ablation
 from keyshot_torch.evaluation.ablation_backends import Done, Failed, guarded, run_tasks
-from keyshot_torch.evaluation.ablation_config import (ablation_config_from_dict, expand_cells, load_ablation_config,
-                                                      synth_config_dict)
-from keyshot_torch.evaluation.ablation_report import (SLAM_COLUMNS, keyshot_markdown, relative_changes,
-                                                      results_csv_text, slam_markdown)
-
-from conftest import PROJECT_ROOT, shared_path
+from keyshot_torch.evaluation.ablation_config import (
+    ablation_config_from_dict,
+    expand_cells,
+    load_ablation_config,
+    synth_config_dict,
+)
+from keyshot_torch.evaluation.ablation_report import (
+    SLAM_COLUMNS,
+    keyshot_markdown,
+    relative_changes,
+    results_csv_text,
+    slam_markdown,
+)
 
 MH01 = str(PROJECT_ROOT / "configs" / "synth" / "euroc_mh01.yaml")
 V101 = str(PROJECT_ROOT / "configs" / "synth" / "euroc_v101.yaml")
@@ -260,7 +268,7 @@ def _with_default(cls, name: str, value):
 
 
 def test_a_changed_default_runs_the_cells_it_affects_again(stereo_handheld, tmp_path, monkeypatch):
-    import keyshot_torch.appearance.keyshot_config as keyshot_config
+    import keyshot_torch.keyshot.config as keyshot_config
     import keyshot_torch.odometry as odometry
     import keyshot_torch.synth.config as synth_config
     from keyshot_torch.selectors import SELECTORS

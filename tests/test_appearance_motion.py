@@ -220,7 +220,7 @@ def test_fast_warped_similarity_gives_the_reference_path_numbers(texture):
     import torch
 
     from keyshot_torch.appearance.histogram import grid_similarity
-    from keyshot_torch.appearance.pipeline import WarpedCellSimilarity
+    from keyshot_torch.keyshot.pipeline import WarpedCellSimilarity
 
     matrix = similarity(1.02, 3.0, 9.5, -6.25)
     previous = texture.astype(np.float32) * np.float32(1.0 / 255.0)
@@ -238,7 +238,7 @@ def test_fast_warped_similarity_gives_the_reference_path_numbers(texture):
 
 
 def test_measuring_ahead_gives_the_same_result_and_order_is_checked(texture):
-    from keyshot_torch.appearance.pipeline import KeyShotPipeline
+    from keyshot_torch.keyshot.pipeline import KeyShotPipeline
     from keyshot_torch.types import Frame
 
     truths = [similarity(1.0, 0.3 * k, 2.0 * k, -1.0 * k) for k in range(12)]

@@ -5,11 +5,20 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import InputError, ShapeError
-from keyshot_torch.evaluation.ate import (ErrorStats, align_estimate, align_position_yaw, align_umeyama, associate,
-                                          ate, ate_by_index, rpe, transform_trajectory)
+from keyshot_torch.evaluation.ate import (
+    ErrorStats,
+    align_estimate,
+    align_position_yaw,
+    align_umeyama,
+    associate,
+    ate,
+    ate_by_index,
+    rpe,
+    transform_trajectory,
+)
 from keyshot_torch.evaluation.plots import plot_trajectories
-from keyshot_torch.evaluation.trajectory import read_trajectory, write_kitti
 from keyshot_torch.geometry import quat_wxyz_from_matrix, so3_exp
+from keyshot_torch.sources.trajectory_io import read_trajectory, write_kitti
 from keyshot_torch.types import Trajectory
 
 T0_NS = 1_311_868_164_000_000_000

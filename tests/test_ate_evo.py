@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from keyshot_torch.evaluation.ate import associate, ate, rpe, transform_trajectory
-from keyshot_torch.evaluation.trajectory import read_tum
 from keyshot_torch.geometry import quat_wxyz_from_matrix, so3_exp
+from keyshot_torch.sources.trajectory_io import read_tum
 from keyshot_torch.types import Trajectory
 
 evo_sync = pytest.importorskip("evo.core.sync", reason="evo (dev dependency, the reference) is not installed")

@@ -408,7 +408,7 @@ def test_malformed_yaml_names_the_key(broken):
 
 
 def test_atomic_writes_and_staged_directories(tmp_path):
-    from keyshot_torch.sources.csvio import staged_directory, staged_files, write_atomic
+    from keyshot_torch.files import staged_directory, staged_files, write_atomic
 
     def half_then_fail(tmp):
         tmp.write_text("half")

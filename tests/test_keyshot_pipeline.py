@@ -14,17 +14,17 @@ import pytest
 import torch
 
 from keyshot_torch.appearance.histogram import grid_similarity
-from keyshot_torch.appearance.keyshot_config import KeyShotConfig
 from keyshot_torch.appearance.motion import MotionEstimator
-from keyshot_torch.appearance.pipeline import KeyShotPipeline, run_keyshot, to_working_gray, warped_cell_similarity
 from keyshot_torch.appearance.warp import warp_previous
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import InputError, ShapeError
 from keyshot_torch.evaluation.selection import boundary_scores, item_stretches, keyshot_coverage, true_boundaries
+from keyshot_torch.keyshot.config import KeyShotConfig
+from keyshot_torch.keyshot.pipeline import KeyShotPipeline, run_keyshot, to_working_gray, warped_cell_similarity
 from keyshot_torch.selectors import SELECTORS, make_selector, run_selector
-from keyshot_torch.sources.synthetic import SyntheticSequence
 from keyshot_torch.synth.config import HandheldConfig, ImuConfig, RigConfig, SceneConfig, SynthConfig
 from keyshot_torch.synth.generate import generate_world
+from keyshot_torch.synth.world import SyntheticSequence
 from keyshot_torch.types import Frame, FrameObservation
 
 SEEDS = (0, 1, 2)

@@ -10,15 +10,15 @@ import cv2
 import numpy as np
 import pytest
 
-from keyshot_torch.appearance.pipeline import run_keyshot
-from keyshot_torch.appearance.result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
-from keyshot_torch.appearance.run_io import FRAME_COLUMNS, read_keyshot_run, write_keyshot_run
-from keyshot_torch.commands.video import (EncodedFrame, FrameKeeper, encode_frame, prefetch, video_command,
-                                          write_video_run)
+from keyshot_torch.commands.video import EncodedFrame, FrameKeeper, encode_frame, video_command, write_video_run
 from keyshot_torch.errors import FormatError, InputError
-from keyshot_torch.report.html import render_report
-from keyshot_torch.report.plots import plot_consistency, plot_scene_similarity, plot_similarity_matrix
+from keyshot_torch.keyshot.pipeline import run_keyshot
+from keyshot_torch.keyshot.plots import plot_consistency, plot_scene_similarity, plot_similarity_matrix
+from keyshot_torch.keyshot.report import render_report
+from keyshot_torch.keyshot.result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
+from keyshot_torch.keyshot.run_io import FRAME_COLUMNS, read_keyshot_run, write_keyshot_run
 from keyshot_torch.sources.open import open_sequence
+from keyshot_torch.stream import prefetch
 from keyshot_torch.types import Frame
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

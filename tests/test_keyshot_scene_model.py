@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from keyshot_torch.appearance.histogram import grid_hard_histogram
-from keyshot_torch.appearance.scene_model import SceneModels, ema_update, model_similarity
 from keyshot_torch.errors import ShapeError
+from keyshot_torch.keyshot.scene_model import SceneModels, ema_update, model_similarity
 
 HEIGHT, WIDTH = 96, 128
 FRAMES_PER_SCENE = 40  # 4 s at 10 fps

@@ -6,9 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from keyshot_torch.appearance.segment import (SegmentParams, StreamingSegmenter, appearance_similarity_matrix,
-                                              segment_consistency, smooth)
 from keyshot_torch.errors import InputError, ShapeError
+from keyshot_torch.keyshot.segment import (
+    SegmentParams,
+    StreamingSegmenter,
+    appearance_similarity_matrix,
+    segment_consistency,
+    smooth,
+)
 
 PARAMS = SegmentParams(boundary_window=10, boundary_depth=0.25, boundary_sigma=0.0, peak_window=10,
                        peak_sigma=2.0, max_gap=None, seed=0)

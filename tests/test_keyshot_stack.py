@@ -4,9 +4,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from keyshot_torch.appearance.stack import (SpaceTimeStack, cell_centres, cells_at, gaussian_weights,
-                                            homogeneous, integrate_stack, track_cells, window_transforms)
 from keyshot_torch.errors import ShapeError
+from keyshot_torch.keyshot.stack import (
+    SpaceTimeStack,
+    cell_centres,
+    cells_at,
+    gaussian_weights,
+    homogeneous,
+    integrate_stack,
+    track_cells,
+    window_transforms,
+)
 
 GRID = (8, 6)  # columns, rows
 SIZE = (64, 48)  # width, height: cells of 8 x 8 pixels

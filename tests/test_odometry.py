@@ -8,20 +8,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from keyshot_torch.commands.odometry import odometry_command, run_odometry
+from conftest import PROJECT_ROOT, shared_path
+from keyshot_torch.commands.odometry import odometry_command
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation.ate import ate
-from keyshot_torch.evaluation.trajectory import read_tum
+from keyshot_torch.evaluation.odometry_run import run_odometry
 from keyshot_torch.geometry import so3_exp
 from keyshot_torch.odometry import OdometryConfig, StereoOdometry
 from keyshot_torch.odometry.backend import ImuModel
 from keyshot_torch.selectors import make_selector
 from keyshot_torch.selectors.base import Selector, keyframe, non_key
 from keyshot_torch.sources.euroc import EurocSequence
+from keyshot_torch.sources.trajectory_io import read_tum
 from keyshot_torch.types import Camera, FrameObservation, StereoFrame, StereoRig
-
-from conftest import PROJECT_ROOT, shared_path
 
 # EuRoC's cam0 mounting, so the body <-> camera conversions are exercised.
 T_BODY_CAM0 = np.array([[0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975],

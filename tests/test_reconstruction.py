@@ -10,18 +10,24 @@ import cv2
 import numpy as np
 import pytest
 
-from keyshot_torch.commands.reconstruct import _keyframe_poses, poses_at, reconstruct_command
+from conftest import shared_path
+from keyshot_torch.commands.reconstruct import _keyframe_poses, reconstruct_command
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import FormatError, InputError
+from keyshot_torch.evaluation.reconstruction_accuracy import distance_to_quads
 from keyshot_torch.reconstruction.config import DenseConfig, ReconstructionConfig, SurfaceConfig, VoxelConfig
-from keyshot_torch.reconstruction.evaluate import distance_to_quads
-from keyshot_torch.reconstruction.dense import (PointCloud, compute_disparity, left_right_check, point_map,
-                                                points_from_disparity)
+from keyshot_torch.reconstruction.dense import (
+    PointCloud,
+    compute_disparity,
+    left_right_check,
+    point_map,
+    points_from_disparity,
+)
 from keyshot_torch.reconstruction.io import read_mesh_ply, read_points_ply, write_mesh_ply, write_points_ply
+from keyshot_torch.reconstruction.run import poses_at
 from keyshot_torch.reconstruction.surface import TriangleMesh, reconstruct_surface
 from keyshot_torch.reconstruction.voxel import VoxelMap, view_cuboid
 from keyshot_torch.types import Camera
-from conftest import shared_path
 
 CAMERA = Camera(width=160, height=120, fx=100.0, fy=100.0, cx=79.5, cy=59.5)
 
@@ -352,7 +358,8 @@ def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
     of the landmarks the key-frames see up to 3 m away 84 % have a point within 2 cm (96 % within 5 cm),
     44 % of those up to 8 m; merging keeps 70k of the 174k dense points."""
     from scipy.spatial import cKDTree
-    from keyshot_torch.sources.synthetic import SyntheticSequence
+
+    from keyshot_torch.synth.world import SyntheticSequence
 
     out, summary = reconstruction
     assert sorted(p.name for p in out.iterdir()) == ["mesh.ply", "points.ply", "reconstruction.json",
@@ -400,8 +407,8 @@ def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
 
 def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, tmp_path):
     """Ground truth written as a TUM file and key-frames as keyframes.csv reproduce the run exactly."""
-    from keyshot_torch.evaluation.trajectory import write_tum
     from keyshot_torch.sources.euroc import EurocSequence
+    from keyshot_torch.sources.trajectory_io import write_tum
     from keyshot_torch.types import Trajectory
 
     seq = EurocSequence(world)
@@ -434,9 +441,9 @@ def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, 
 
 def test_poses_in_another_frame_are_aligned_before_scoring(world, reconstruction, tmp_path):
     """Ground truth moved by a rigid motion (as an odometry's own world frame would be) scores the same."""
-    from keyshot_torch.evaluation.trajectory import write_tum
     from keyshot_torch.geometry import so3_exp
     from keyshot_torch.sources.euroc import EurocSequence
+    from keyshot_torch.sources.trajectory_io import write_tum
     from keyshot_torch.types import Trajectory
 
     seq = EurocSequence(world)
@@ -480,8 +487,8 @@ def test_poses_interpolated_between_samples():
 
 
 def test_bad_inputs_name_what_is_wrong(world, tmp_path):
-    from keyshot_torch.evaluation.trajectory import write_tum
     from keyshot_torch.sources.euroc import EurocSequence
+    from keyshot_torch.sources.trajectory_io import write_tum
 
     seq = EurocSequence(world)
     out = tmp_path / "out"

@@ -7,13 +7,21 @@ import cv2
 import numpy as np
 import pytest
 
-from keyshot_torch.appearance.result import KeyShotResult, LoopClosure, Segment
-from keyshot_torch.appearance.run_io import read_keyshot_run, write_keyshot_run
 from keyshot_torch.commands.score import score_command, score_many_command, score_run
 from keyshot_torch.errors import FormatError, InputError
-from keyshot_torch.evaluation.selection import (boundary_scores, keyframe_tolerance_match, load_labels,
-                                                revisit_scores, rules_of, true_boundaries, uniform_boundaries,
-                                                item_stretches, keyshot_coverage)
+from keyshot_torch.evaluation.selection import (
+    boundary_scores,
+    item_stretches,
+    keyframe_tolerance_match,
+    keyshot_coverage,
+    load_labels,
+    revisit_scores,
+    rules_of,
+    true_boundaries,
+    uniform_boundaries,
+)
+from keyshot_torch.keyshot.result import KeyShotResult, LoopClosure, Segment
+from keyshot_torch.keyshot.run_io import read_keyshot_run, write_keyshot_run
 
 LABELS = {
     "frames": 100, "fps": 10.0,

@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
+from conftest import PROJECT_ROOT, shared_path
 from keyshot_torch.config import load_config
-from keyshot_torch.sources.synthetic import SyntheticSequence
 from keyshot_torch.synth.config import RenderConfig, SynthConfig
 from keyshot_torch.synth.generate import generate_world
-from conftest import PROJECT_ROOT, shared_path
+from keyshot_torch.synth.world import SyntheticSequence
 
 QUIET = RenderConfig(noise_std=0.0)
 

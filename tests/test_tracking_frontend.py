@@ -7,21 +7,26 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import PROJECT_ROOT, shared_path
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import InputError, ShapeError
 from keyshot_torch.geometry import so3_exp
 from keyshot_torch.sources.euroc import EurocSequence
-from keyshot_torch.sources.synthetic import SyntheticSequence
 from keyshot_torch.synth.config import RenderConfig, SynthConfig
 from keyshot_torch.synth.generate import generate_world
 from keyshot_torch.synth.render import Renderer
+from keyshot_torch.synth.world import SyntheticSequence
 from keyshot_torch.tracking.features import FeatureConfig, FeatureTracker, cell_of, detect_features
-from keyshot_torch.tracking.frontend import (FrontEndConfig, StereoFrontEnd, groundtruth_cam0_poses,
-                                             interpolate_poses, stereo_observations)
+from keyshot_torch.tracking.frontend import (
+    FrontEndConfig,
+    StereoFrontEnd,
+    groundtruth_cam0_poses,
+    interpolate_poses,
+    stereo_observations,
+)
 from keyshot_torch.tracking.mappoints import MapPoints
 from keyshot_torch.tracking.stereo import backproject
 from keyshot_torch.types import StereoFrame
-from conftest import PROJECT_ROOT, shared_path
 
 MH01 = PROJECT_ROOT / "configs/synth/euroc_mh01.yaml"
 

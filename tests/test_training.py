@@ -12,22 +12,22 @@ import pytest
 import torch
 
 from keyshot_torch.config import load_config
+from keyshot_torch.errors import InputError
 from keyshot_torch.policy.features import FEATURE_NAMES
 from keyshot_torch.policy.model import KeyframePolicyNet
-from keyshot_torch.errors import InputError
 from keyshot_torch.policy.runtime import OnnxPolicy, PolicyBundle, TorchPolicy, read_bundle, save_bundle
 from keyshot_torch.selectors import run_selector
 from keyshot_torch.selectors.geometric import GeometricConfig
 from keyshot_torch.selectors.learned import LearnedConfig, LearnedSelector
-from keyshot_torch.sources.synthetic import SyntheticSequence
 from keyshot_torch.synth.config import SynthConfig
 from keyshot_torch.synth.generate import generate_world
+from keyshot_torch.synth.world import SyntheticSequence
 from keyshot_torch.tracking.oracle import oracle_observations
-from training.__main__ import load_train_config, train_command
 from training.config import DataConfig, SequenceSet, TrainConfig
 from training.datamodule import PolicyDataModule, load_or_simulate, simulate_sequence
 from training.labels import dagger_labels, keyframe_scores, segments, teacher_keyframes
 from training.module import PolicyModule
+from training.run import load_train_config, train_command
 
 TINY_SYNTH = """\
 trajectory: handheld

@@ -7,9 +7,17 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import FormatError, InputError
-from keyshot_torch.evaluation.trajectory import (guess_format, read_euroc_csv, read_kitti, read_trajectory,
-                                                 read_tum, write_euroc_csv, write_kitti, write_tum)
 from keyshot_torch.geometry import quat_wxyz_from_matrix, so3_exp
+from keyshot_torch.sources.trajectory_io import (
+    guess_format,
+    read_euroc_csv,
+    read_kitti,
+    read_trajectory,
+    read_tum,
+    write_euroc_csv,
+    write_kitti,
+    write_tum,
+)
 from keyshot_torch.types import Trajectory
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"

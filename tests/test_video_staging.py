@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from tqdm import tqdm
 
-from keyshot_torch.appearance.result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
 from keyshot_torch.commands import video
-from keyshot_torch.commands.video import (DecodedFrame, FrameKeeper, encode_jpeg, opencv_threads, run_pass,
-                                          staged_frames, write_video_run)
+from keyshot_torch.commands.video import DecodedFrame, FrameKeeper, encode_jpeg, run_pass, write_video_run
 from keyshot_torch.errors import InputError
+from keyshot_torch.keyshot.result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
+from keyshot_torch.stream import opencv_threads, staged_frames
 from keyshot_torch.types import Frame
 
 WIDTH, HEIGHT = 64, 48
@@ -244,7 +244,7 @@ def test_sparse_archive_when_the_pipeline_reports_its_key_models(tmp_path, monke
 # ----------------------------------------------------------------------------------------- no torch
 
 def test_the_streaming_pass_imports_no_torch():
-    code = ("import sys, keyshot_torch.appearance.pipeline, keyshot_torch.commands.video; "
+    code = ("import sys, keyshot_torch.keyshot.pipeline, keyshot_torch.commands.video; "
             "print(sorted(m for m in ('torch', 'kornia') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr

@@ -5,7 +5,7 @@ plain ``nn.Module`` (what is exported). Loss: binary cross-entropy on the per-fr
 segments, positives weighted by ``pos_weight`` (key-frames are a few percent of the frames), averaged over the
 valid frames. Metrics: ``train/loss``, ``val/loss``, and the per-frame ``val/precision``, ``val/recall`` and
 ``val/f1`` at ``threshold`` on teacher-forced validation segments (the roll-out scores ``val/keyframe_f1`` are
-logged by the DAgger callback in :mod:`training.__main__`).
+logged by the DAgger callback in :mod:`training.run`).
 """
 from __future__ import annotations
 

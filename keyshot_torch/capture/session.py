@@ -12,7 +12,7 @@
 4. an analytic selector beside it (any registered selector but ``learned``; its decisions may come ``latency``
    frames late). Each frame the analytic selector decides is compared with the learned decision for that frame:
    where exactly one of them takes the frame, a ``disagreement`` event names the one that did;
-5. the key-shot method (:class:`~keyshot_torch.appearance.pipeline.KeyShotPipeline`) on the (left) image: its
+5. the key-shot method (:class:`~keyshot_torch.keyshot.pipeline.KeyShotPipeline`) on the (left) image: its
    closed segments with their key-shot, its revisits, and its key-frames (selector ``"keyshot"``; not emitted
    when the analytic selector is ``keyshot`` itself, whose decisions already report them).
 
@@ -53,8 +53,8 @@ from typing import ClassVar
 import cv2
 import numpy as np
 
-from ..appearance.keyshot_config import KeyShotConfig
 from ..errors import InputError
+from ..keyshot.config import KeyShotConfig
 from ..selectors import make_selector
 from ..selectors.base import Selector
 from ..selectors.learned import LearnedConfig, LearnedSelector
@@ -301,7 +301,7 @@ class CaptureSession:
                           else _stereo_front_end(rig, analytic.needs_image))
         self.pipeline = None
         if keyshots:
-            from ..appearance.pipeline import KeyShotPipeline  # torch and kornia only when the method runs
+            from ..keyshot.pipeline import KeyShotPipeline
 
             config = keyshot_config or KeyShotConfig()
             self.pipeline = KeyShotPipeline(config, fps if config.fps is None else None)

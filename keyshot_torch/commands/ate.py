@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..evaluation.ate import align_estimate, ate
-from ..evaluation.trajectory import read_trajectory
+from ..sources.trajectory_io import read_trajectory
 
 
 def ate_command(ref_path: str | Path, est_path: str | Path, align: str = "se3", max_diff_s: float = 0.01,

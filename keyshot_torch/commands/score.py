@@ -16,10 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..appearance.run_io import KeyShotRun, read_keyshot_run
 from ..errors import InputError
-from ..evaluation.selection import (boundaries_of_segments, boundary_scores, keyshot_coverage, load_labels,
-                                    revisit_scores, rules_of, true_boundaries, uniform_boundaries)
+from ..evaluation.selection import (
+    boundaries_of_segments,
+    boundary_scores,
+    keyshot_coverage,
+    load_labels,
+    revisit_scores,
+    rules_of,
+    true_boundaries,
+    uniform_boundaries,
+)
+from ..keyshot.run_io import KeyShotRun, read_keyshot_run
 
 
 @dataclass(frozen=True)

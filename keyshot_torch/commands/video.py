@@ -4,11 +4,11 @@
 The run folder (written under a temporary name beside ``DIR`` and renamed when complete, so a failed run
 leaves nothing behind):
 
-* ``keyshots.json``, ``frames.csv``, ``similarity.npz`` (see :mod:`keyshot_torch.appearance.run_io`);
+* ``keyshots.json``, ``frames.csv``, ``similarity.npz`` (see :mod:`keyshot_torch.keyshot.run_io`);
 * ``keyshots/segment_XXX_frame_YYYYY.jpg``: the key-shot of every segment, at the source's resolution;
 * ``thumbnails/frame_YYYYY.jpg``: both frames of every loop closure, small;
-* ``consistency.png``, ``similarity_matrix.png``, ``scene_similarity.png`` (:mod:`keyshot_torch.report.plots`);
-* ``report.html`` (:mod:`keyshot_torch.report.html`); ``keyshot_config.yaml``: the configuration used.
+* ``consistency.png``, ``similarity_matrix.png``, ``scene_similarity.png`` (:mod:`keyshot_torch.keyshot.plots`);
+* ``report.html`` (:mod:`keyshot_torch.keyshot.report`); ``keyshot_config.yaml``: the configuration used.
 
 Images come from the single decoding pass. The pipeline analyses a source faster than the method's 10 fps
 every ``stride``-th frame, so only those frames are converted (a video's straight to the working gray size by
@@ -26,29 +26,27 @@ the key model is stored if the pipeline exposes ``key_model_frames``, else the n
 """
 from __future__ import annotations
 
-import queue
 import shutil
-import threading
 import time
 from collections import OrderedDict
-from contextlib import closing, contextmanager
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
 
 import cv2
 import numpy as np
 import yaml
 from tqdm import tqdm
 
-from ..appearance.result import KeyShotResult
-from ..appearance.run_io import plain, write_keyshot_run
 from ..config import load_config, save_config
 from ..errors import InputError
-from ..report.html import REPORT_HTML, write_report
-from ..report.plots import write_plots
-from ..sources.csvio import staged_directory
+from ..files import staged_directory
+from ..keyshot.plots import write_plots
+from ..keyshot.report import REPORT_HTML, write_report
+from ..keyshot.result import KeyShotResult
+from ..keyshot.run_io import plain, write_keyshot_run
 from ..sources.open import open_sequence, thinned
+from ..stream import opencv_threads, staged_frames
 from ..types import Frame
 
 KEYSHOT_DIR = "keyshots"
@@ -57,7 +55,6 @@ CONFIG_FILE = "keyshot_config.yaml"
 JPEG_QUALITY = 92
 THUMBNAIL_WIDTH = 240
 BUFFER_MARGIN = 8
-PREFETCH_FRAMES = 8
 RAW_BUFFER_BYTES = 512 * 2**20
 """The recent frames are kept decoded (and JPEG-encoded only when one is needed) while they fit in this."""
 SPARSE_ARCHIVE_STRIDE = 64
@@ -186,93 +183,6 @@ class FrameKeeper:
             return None
         nearest = min(self._archive, key=lambda i: (abs(i - index), i))
         return nearest, self._archive[nearest]
-
-
-@contextmanager
-def opencv_threads(count: int):
-    """Run OpenCV with ``count`` worker threads for the block, then restore the previous setting.
-
-    While one thread decodes and another analyses, OpenCV's own workers only add synchronisation on the
-    frame-sized images here.
-    """
-    previous = cv2.getNumThreads()
-    cv2.setNumThreads(count)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(previous)
-
-
-def _close(iterator) -> None:
-    close = getattr(iterator, "close", None)
-    if close is not None:
-        close()
-
-
-def prefetch(items: Iterable, depth: int = PREFETCH_FRAMES, apply: Callable | None = None,
-             name: str = "keyshot-prefetch") -> Iterator:
-    """Iterate ``items`` (e.g. decoded frames), or ``apply(item)`` of each, produced in a background thread at
-    most ``depth`` ahead.
-
-    An exception of the source or of ``apply`` is raised in the consumer. Closing this iterator (use
-    ``contextlib.closing`` when leaving it early) returns once the thread has stopped, within one item, and
-    has closed its iterator of ``items`` (e.g. a video source's capture).
-    """
-    buffer: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-    end = object()
-
-    def put(item) -> bool:
-        while not stop.is_set():
-            try:
-                buffer.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce() -> None:
-        iterator = None
-        try:
-            iterator = iter(items)
-            for item in iterator:
-                if not put(item if apply is None else apply(item)):
-                    return
-            put(end)
-        except BaseException as exc:  # handed to the consumer
-            put(exc)
-        finally:
-            _close(iterator)
-
-    thread = threading.Thread(target=produce, name=name, daemon=True)
-    thread.start()
-    try:
-        while True:
-            item = buffer.get()
-            if item is end:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
-        thread.join()
-
-
-def staged_frames(source: Iterable[Frame], keep=None, prepare=None) -> Iterator[tuple[object, Frame]]:
-    """``(keep(frame), prepare(frame))`` pairs made ahead in two background threads: decoding and ``keep`` in
-    one, ``prepare`` (e.g. a pipeline's first stage) in the other; ``keep`` None gives None, ``prepare`` None
-    passes the frame on (and needs no second thread). Two threads ahead of the consumer balance themselves over
-    two cores, whether decoding (a large video) or the analysis (a small one) is the heavier part.
-
-    Close the iterator when leaving it early (``with contextlib.closing(staged_frames(...))``): that stops
-    both threads and closes the source's iterator before ``close()`` returns.
-    """
-    decoded = prefetch(source, apply=lambda frame: (None if keep is None else keep(frame), frame),
-                       name="keyshot-decode")
-    if prepare is None:
-        return decoded
-    return prefetch(decoded, apply=lambda pair: (pair[0], prepare(pair[1])), name="keyshot-prepare")
 
 
 # ----------------------------------------------------------------------------------------- the pass
@@ -420,10 +330,10 @@ def _prepare_out(out_dir: Path, overwrite: bool) -> None:
 
 def keyshot_pipeline_for(source, config=None):
     """``(pipeline, prepare)``: the streaming key-shot pipeline at the source's frame rate (unless the config
-    fixes one), and its first stage (:meth:`~keyshot_torch.appearance.pipeline.KeyShotPipeline.measure`: the
+    fixes one), and its first stage (:meth:`~keyshot_torch.keyshot.pipeline.KeyShotPipeline.measure`: the
     conversion of a frame to the working gray size and the motion estimation), for :func:`run_pass` to run in
     a thread ahead of the pipeline; the frames it returns must be processed in order."""
-    from ..appearance.pipeline import pipeline_for
+    from ..keyshot.pipeline import pipeline_for
 
     pipeline = pipeline_for(source, config)
     return pipeline, pipeline.measure
@@ -438,7 +348,7 @@ def video_command(input: str | Path, out_dir: str | Path, config_path: str | Pat
         out_dir: the run folder; it must not exist or be empty, unless ``overwrite`` (then it is replaced).
         config_path: YAML of :class:`KeyShotConfig` (default: the method's published values).
     """
-    from ..appearance.keyshot_config import KeyShotConfig
+    from ..keyshot.config import KeyShotConfig
 
     out_dir = Path(out_dir)
     _prepare_out(out_dir, overwrite)

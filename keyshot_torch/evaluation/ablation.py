@@ -13,9 +13,9 @@ Run folder ``DIR``:
   ``metrics.json``), which the plots read back;
 * ``results.csv``, ``results.md`` and the plots (:mod:`.ablation_report`), rewritten at the end of every run.
 
-Per cell, slam: :func:`~keyshot_torch.commands.odometry.run_odometry` and
-:func:`~keyshot_torch.commands.odometry.odometry_metrics` over the first ``frames`` frames, with the cell's seed
-as the odometry seed; keyshot: :func:`~keyshot_torch.appearance.pipeline.run_keyshot` at the sequence's frame
+Per cell, slam: :func:`~keyshot_torch.evaluation.odometry_run.run_odometry` and
+:func:`~keyshot_torch.evaluation.odometry_run.odometry_metrics` over the first ``frames`` frames, with the cell's seed
+as the odometry seed; keyshot: :func:`~keyshot_torch.keyshot.pipeline.run_keyshot` at the sequence's frame
 rate, scored against its ``labels.json``: boundary P/R/F1 by every rule of :mod:`.selection` the labels support
 (``views``, the rule the method is judged by, needs their per-frame ``item_in_view``; ``items``; ``segments``)
 and revisit P/R. The seed of a synthetic sequence is the world's seed. A cell that raises is recorded with
@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from ..config import from_dict, to_dict
 from ..errors import InputError
-from ..sources.csvio import write_text_atomic
+from ..files import write_text_atomic
 from .ablation_backends import Done, check_backend, run_tasks
 from .ablation_config import AblationConfig, Cell, expand_cells, synth_config_dict
 from .ablation_report import keyshot_markdown, results_csv_text, slam_markdown, write_plots
@@ -111,9 +111,9 @@ def run_cell_task(task: CellTask) -> dict:
 
 
 def _slam_cell(task: CellTask) -> dict:
-    from ..commands.odometry import odometry_metrics, run_odometry, write_odometry
     from ..odometry import OdometryConfig
     from ..sources.euroc import EurocSequence
+    from .odometry_run import odometry_metrics, run_odometry, write_odometry
 
     sequence = EurocSequence(task.sequence_path)
     config = from_dict(OdometryConfig, {**task.odometry, "mode": task.mode, "seed": task.seed},
@@ -137,12 +137,18 @@ def _keyshot_cell(task: CellTask) -> dict:
     import dataclasses
     import itertools
 
-    from ..appearance.keyshot_config import KeyShotConfig
-    from ..appearance.pipeline import run_keyshot
+    from ..keyshot.config import KeyShotConfig
+    from ..keyshot.pipeline import run_keyshot
     from ..sources.open import open_sequence
     from ..synth.trajectory import cut_labels
-    from .selection import (boundaries_of_segments, boundary_scores, load_labels, revisit_scores, rules_of,
-                            true_boundaries)
+    from .selection import (
+        boundaries_of_segments,
+        boundary_scores,
+        load_labels,
+        revisit_scores,
+        rules_of,
+        true_boundaries,
+    )
 
     config = from_dict(KeyShotConfig, task.params, where=f"{task.cell}: params")
     source = open_sequence(task.sequence_path)
@@ -189,13 +195,13 @@ def resolved_settings(config: AblationConfig, cell: Cell) -> dict:
     """
     settings = {"synth": _resolved_synth(cell, config.frames)} if cell.sequence.synthetic else {}
     if config.kind == "keyshot":
-        from ..appearance.keyshot_config import KeyShotConfig
+        from ..keyshot.config import KeyShotConfig
 
         settings["keyshot"] = to_dict(from_dict(KeyShotConfig, cell.variant.params, where=f"{cell.name}: params"))
         return settings
-    from ..commands.odometry import selector_params_for_mode
     from ..odometry import OdometryConfig
     from ..selectors import SELECTORS
+    from .odometry_run import selector_params_for_mode
 
     selector = cell.variant.selector
     params = selector_params_for_mode(selector, cell.variant.params, cell.mode)

@@ -235,12 +235,12 @@ def _variant(entry, index: int, kind: str, modes: tuple[str, ...], config_path: 
         raise InputError(f"{where}.params: expected a mapping, got {params!r}")
     params = _absolute_params(params, config_path)
     if kind == "keyshot":
-        from ..appearance.keyshot_config import KeyShotConfig
+        from ..keyshot.config import KeyShotConfig
 
         from_dict(KeyShotConfig, params, where=f"{where} ({name}).params")
         return VariantSpec(name, "keyshot", params)
-    from ..commands.odometry import selector_params_for_mode
     from ..selectors import make_selector
+    from .odometry_run import selector_params_for_mode
 
     selector = entry.get("selector", name)
     for mode in modes:

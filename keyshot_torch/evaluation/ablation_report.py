@@ -26,7 +26,7 @@ from typing import Iterable
 
 import numpy as np
 
-from ..report.figure import new_figure, save_png
+from ..figure import new_figure, save_png
 from .selection import BOUNDARY_RULES
 
 COMMON_COLUMNS = ("cell", "kind", "variant", "selector", "sequence", "seed", "mode", "status", "message",
@@ -284,8 +284,8 @@ class _Trajectories:
     def pair(self, row: dict):
         """``(reference cut to the estimate's span, aligned estimate, per-pose errors)`` or None."""
         from ..errors import KeyshotError
+        from ..sources.trajectory_io import read_tum
         from .ate import align_estimate, ate
-        from .trajectory import read_tum
 
         try:
             ref = self.reference(row["sequence_path"])

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from ..report.figure import new_figure, save_png
+from ..figure import new_figure, save_png
 from ..types import Trajectory
 from .ate import ErrorStats
 

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from ..errors import FormatError, InputError, ShapeError
-from ..sources.csvio import write_atomic
+from ..files import write_atomic
 from .features import FEATURE_NAMES, POLICY_VERSION
 from .model import KeyframePolicyNet, StreamingPolicy
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError, InputError
-from ..sources.csvio import write_atomic
+from ..files import write_atomic
 from .dense import PointCloud
 from .surface import TriangleMesh
 

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from ..report.figure import new_figure, save_png
+from ..figure import new_figure, save_png
 from .dense import PointCloud
 from .surface import TriangleMesh
 

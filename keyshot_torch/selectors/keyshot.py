@@ -1,7 +1,7 @@
 """The key-shot method's key-frames as a selector (DESIGN §5; appearance only, monocular).
 
 Each :class:`~keyshot_torch.types.FrameObservation` must carry its ``image``; the selector feeds it to a
-:class:`~keyshot_torch.appearance.pipeline.KeyShotPipeline` and turns the pipeline's key-frames into
+:class:`~keyshot_torch.keyshot.pipeline.KeyShotPipeline` and turns the pipeline's key-frames into
 decisions. The decision for a frame is emitted when the frame is ``latency`` frames old (the pipeline's
 latency), or by :meth:`KeyShotSelector.flush`, so the same input always gives the same decisions. Reasons:
 ``keyshot`` when the frame is the key-shot of a segment that closed by then, ``keyframe`` for the other
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from collections import deque
 
-from ..appearance.keyshot_config import KeyShotConfig
 from ..errors import InputError
+from ..keyshot.config import KeyShotConfig
 from ..types import Decision, Frame, FrameObservation
 from .base import FIRST, Selector, keyframe, non_key
 
@@ -33,7 +33,7 @@ class KeyShotSelector(Selector):
         self.reset()
 
     def reset(self) -> None:
-        from ..appearance.pipeline import KeyShotPipeline  # torch and kornia load only when a selector is built
+        from ..keyshot.pipeline import KeyShotPipeline
 
         self._pipeline = KeyShotPipeline(self.config)
         self.latency = self._pipeline.latency

@@ -100,7 +100,7 @@ class EurocWriter:
             case the old folder is replaced at :meth:`close`.
         comment: the ``comment`` written in every sensor.yaml and body.yaml.
         staged: False writes straight into ``out_dir`` (which must be absent or empty), for a caller that
-            stages the whole folder itself (e.g. :func:`~keyshot_torch.sources.csvio.staged_directory`); then
+            stages the whole folder itself (e.g. :func:`~keyshot_torch.files.staged_directory`); then
             :meth:`close` renames nothing and :meth:`abort` removes nothing.
 
     Call :meth:`write_camera` before :meth:`add_image` for that camera. Times must increase per camera.

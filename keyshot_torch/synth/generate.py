@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from ..config import save_config
 from ..errors import InputError
-from ..sources.csvio import staged_directory
+from ..files import staged_directory
 from ..sources.euroc_writer import EurocWriter
 from ..types import Camera, Trajectory
 from .config import SynthConfig

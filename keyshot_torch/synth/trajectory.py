@@ -15,7 +15,7 @@ from scipy.sparse.linalg import splu
 
 from ..errors import FormatError, InputError, ShapeError
 from ..geometry import quat_wxyz_from_matrix, quat_wxyz_to_matrix, so3_exp_batch, so3_log_batch
-from ..evaluation.trajectory import read_tum
+from ..sources.trajectory_io import read_tum
 from ..types import Trajectory
 from .config import EurocPlaybackConfig
 

@@ -12,7 +12,7 @@ from typing import Iterator
 import numpy as np
 
 from ..errors import InputError
-from ..sources.synthetic import SyntheticSequence
+from ..synth.world import SyntheticSequence
 from ..types import FrameObservation
 
 

@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..errors import InputError
-from .config import AppearanceConfig
+from ..appearance.config import AppearanceConfig
 
 DEFAULT_FPS = 10.0
 """Frame rate assumed when neither the config nor the source gives one."""
@@ -27,7 +27,7 @@ class KeyShotConfig:
     Attributes:
         appearance: steps 1-2 (working size, 32 x 24 grid, 16 bins, motion model).
         fps: the source's frame rate; None takes the source's own rate
-            (:func:`~keyshot_torch.appearance.pipeline.run_keyshot`) or 10 fps.
+            (:func:`~keyshot_torch.keyshot.pipeline.run_keyshot`) or 10 fps.
         analysis_rate_hz: the rate the method analyses at (its published values are at 10 fps). A faster
             source is analysed every ``k``-th frame, ``k = round(fps / analysis_rate_hz)`` (at least 1; see
             :meth:`analysis_stride`), and the seconds below turn into frames at ``fps / k``; the frames in between

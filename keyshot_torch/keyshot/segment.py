@@ -49,7 +49,7 @@ from .result import KeyShotEvent, Segment
 @dataclass(frozen=True)
 class SegmentParams:
     """The segmenter's settings, in frames (see the module docstring); the pipeline derives them from a
-    :class:`~keyshot_torch.appearance.keyshot_config.KeyShotConfig` at the sequence's frame rate."""
+    :class:`~keyshot_torch.keyshot.config.KeyShotConfig` at the sequence's frame rate."""
 
     boundary_window: int
     boundary_depth: float

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from ..evaluation.ate import fit_alignment
+from .ate import fit_alignment
 
 COMPLETENESS_RADII_M = (0.02, 0.05)
 
@@ -62,7 +62,7 @@ def surface_scores(points_xyz: np.ndarray, world, keyframe_indices, max_depth_m:
 
     Args:
         points_xyz: ``(N, 3)`` the cloud, in the world frame of the synthetic sequence (already aligned).
-        world: the :class:`~keyshot_torch.sources.synthetic.SyntheticSequence` it was reconstructed from.
+        world: the :class:`~keyshot_torch.synth.world.SyntheticSequence` it was reconstructed from.
         keyframe_indices: the cam0 frames the cloud was made of (their landmarks define the seen surface).
         max_depth_m: landmarks farther than this from every key-frame do not count for completeness.
         mesh_vertices_xyz: ``(V, 3)`` optionally, the mesh, whose vertex accuracy is added.

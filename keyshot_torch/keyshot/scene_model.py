@@ -19,7 +19,7 @@ the mean over the cells of the histogram intersection (1 for equal models, 0 for
   from one revisited scene into another one seen before (A B C A B C) stays one stretch; a new scene ends it.
 
 Memory: the key models and, per frame, the similarities to the key models that exist (the ``(N, M)``
-``scene_similarity`` of :class:`~keyshot_torch.appearance.result.KeyShotResult`).
+``scene_similarity`` of :class:`~keyshot_torch.keyshot.result.KeyShotResult`).
 """
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..sources.csvio import write_atomic
+from .files import write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError, InputError
-from ..sources.csvio import write_atomic
+from ..files import write_atomic
 from .result import KeyShotResult, LoopClosure, Segment
 
 KEYSHOTS_JSON = "keyshots.json"

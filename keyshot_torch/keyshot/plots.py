@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..appearance.result import KeyShotResult
-from .figure import new_figure
+from .result import KeyShotResult
+from ..figure import new_figure
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -11,7 +11,7 @@ import html
 from pathlib import Path
 from urllib.parse import quote
 
-from ..appearance.result import KeyShotResult
+from .result import KeyShotResult
 
 REPORT_HTML = "report.html"
 

@@ -13,9 +13,10 @@ from typing import Literal
 import numpy as np
 
 from ..errors import FormatError, InputError, ShapeError
-from ..sources import csvio
-from ..sources.euroc import EurocSequence, read_groundtruth_csv
-from ..sources.euroc_writer import groundtruth_csv_text
+from ..files import write_text_atomic
+from . import csvio
+from .euroc import EurocSequence, read_groundtruth_csv
+from .euroc_writer import groundtruth_csv_text
 from ..types import Trajectory
 
 TrajectoryFormat = Literal["tum", "euroc", "kitti"]
@@ -46,7 +47,7 @@ def write_tum(path: str | Path, traj: Trajectory, header: str | None = "timestam
     for t, p, (w, x, y, z) in zip(traj.t_ns, traj.positions_xyz, q):
         numbers = " ".join(map(_text_num, (*p, x, y, z, w)))
         lines.append(f"{csvio.ns_to_seconds_text(t)} {numbers}")
-    csvio.write_text_atomic(path, "\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def read_euroc_csv(path: str | Path) -> Trajectory:
@@ -60,7 +61,7 @@ def write_euroc_csv(path: str | Path, traj: Trajectory, velocities_xyz: np.ndarr
 
     Shape: each extra ``(N, 3)``; the ones not given are written as zeros in a 17-column file.
     """
-    csvio.write_text_atomic(path, groundtruth_csv_text(traj, velocities_xyz, gyro_bias, accel_bias))
+    write_text_atomic(path, groundtruth_csv_text(traj, velocities_xyz, gyro_bias, accel_bias))
 
 
 def read_kitti(path: str | Path) -> np.ndarray:
@@ -87,7 +88,7 @@ def write_kitti(path: str | Path, poses: np.ndarray) -> None:
     if not np.all(np.isfinite(poses)):
         raise ShapeError("poses: contains NaN or infinity")
     lines = [" ".join(map(_text_num, T[:3].reshape(-1))) for T in poses]
-    csvio.write_text_atomic(path, "\n".join(lines) + ("\n" if lines else ""))
+    write_text_atomic(path, "\n".join(lines) + ("\n" if lines else ""))
 
 
 def guess_format(path: str | Path) -> TrajectoryFormat:

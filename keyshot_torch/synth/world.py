@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError, InputError
-from .euroc import EurocSequence
+from ..sources.euroc import EurocSequence
 
 LABEL_KEYS = ("frames", "fps", "segments", "revisits")
 
@@ -102,7 +102,7 @@ class SyntheticSequence:
                               obs["depth"][sl])
 
     def scene(self):
-        from ..synth.scene import Scene
+        from .scene import Scene
 
         return Scene.load(self.root / "world")
 

@@ -6,9 +6,9 @@ size; estimate the motion from the previous analysed frame
 per-cell histogram intersection over the pixels that came from inside the previous frame (the hard-binning numbers
 of :func:`~keyshot_torch.appearance.histogram.grid_similarity` with ``soft=False``, from
 :class:`~keyshot_torch.appearance.cell_histograms.CellHistograms`, its numpy / OpenCV form); push that map into
-the space-time stack (:class:`~keyshot_torch.appearance.stack.SpaceTimeStack`), whose consistency feeds the
-segmenter (:class:`~keyshot_torch.appearance.segment.StreamingSegmenter`); and update the scene models
-(:class:`~keyshot_torch.appearance.scene_model.SceneModels`) with the frame's 6 x 6 histograms.
+the space-time stack (:class:`~keyshot_torch.keyshot.stack.SpaceTimeStack`), whose consistency feeds the
+segmenter (:class:`~keyshot_torch.keyshot.segment.StreamingSegmenter`); and update the scene models
+(:class:`~keyshot_torch.keyshot.scene_model.SceneModels`) with the frame's 6 x 6 histograms.
 
 Choices:
 
@@ -25,7 +25,7 @@ Choices:
   the identity flagged ``"first"``. Frames without a measurable motion (blank, blurred, textureless) get the
   identity flagged by the estimator and never raise; a blank wall compares as identical histograms (a
   consistent segment), while a cut to or from it (an unmeasured motion into dissimilar cells) ends the
-  stack's tracks (:func:`~keyshot_torch.appearance.stack.accumulate`).
+  stack's tracks (:func:`~keyshot_torch.keyshot.stack.accumulate`).
 * The method's published values are at 10 fps (``KeyShotConfig.analysis_rate_hz``): a faster source is analysed
   every ``stride``-th frame (a 20 fps video every 2nd, 30 fps every 3rd) and the frames in between are only
   counted, which is what makes a decoder that skips their conversion worthwhile (`keyshot video`). Key-frames,
@@ -55,9 +55,9 @@ from tqdm import tqdm
 from ..config import to_dict
 from ..errors import InputError, ShapeError
 from ..types import Frame
-from .cell_histograms import CellHistograms
-from .keyshot_config import KeyShotConfig
-from .motion import MotionEstimate, MotionEstimator
+from ..appearance.cell_histograms import CellHistograms
+from .config import KeyShotConfig
+from ..appearance.motion import MotionEstimate, MotionEstimator
 from .result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
 from .scene_model import SceneModels
 from .segment import SegmentParams, StreamingSegmenter, appearance_similarity_matrix

@@ -1,0 +1,131 @@
+"""Key-frame poses and the integration of every key-frame's dense points into one voxel map.
+
+Pose rules (``keyshot reconstruct``): a key-frame takes the pose within ``pose_tolerance_ns`` of its time, else the
+interpolation (linear position, geodesic rotation) of the two poses around it when they are at most
+``max_pose_gap_ns`` apart; key-frames without either are an error that names them.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..errors import InputError
+from ..geometry import so3_exp, so3_log
+from ..sources.calibration import StereoRectifier
+from ..sources.euroc import EurocSequence
+from ..sources.trajectory_io import read_trajectory
+from ..types import Trajectory
+from .config import ReconstructionConfig
+from .dense import compute_disparity, points_from_disparity
+from .voxel import VoxelMap
+
+
+def poses_at(trajectory: Trajectory, t_ns: np.ndarray, tolerance_ns: int,
+             max_gap_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of ``trajectory`` at times ``t_ns`` (rules of the module docstring) and which were found.
+
+    Shape: ``t_ns`` ``(K,)`` -> poses ``(K, 4, 4)`` (identity where not found), found ``(K,)`` bool.
+    """
+    t_ns = np.asarray(t_ns, np.int64)
+    poses = np.tile(np.eye(4), (len(t_ns), 1, 1))
+    found = np.zeros(len(t_ns), bool)
+    if len(trajectory) == 0:
+        return poses, found
+    all_poses = trajectory.poses
+    times = trajectory.t_ns
+    for k, t in enumerate(t_ns.tolist()):
+        j = int(np.searchsorted(times, t))
+        near = [i for i in (j - 1, j) if 0 <= i < len(times)]
+        best = min(near, key=lambda i: abs(int(times[i]) - t))
+        if abs(int(times[best]) - t) <= tolerance_ns:
+            poses[k], found[k] = all_poses[best], True
+        elif 0 < j < len(times) and int(times[j]) - int(times[j - 1]) <= max_gap_ns:
+            f = (t - int(times[j - 1])) / (int(times[j]) - int(times[j - 1]))
+            T0, T1 = all_poses[j - 1], all_poses[j]
+            poses[k, :3, :3] = T0[:3, :3] @ so3_exp(f * so3_log(T0[:3, :3].T @ T1[:3, :3]))
+            poses[k, :3, 3] = (1 - f) * T0[:3, 3] + f * T1[:3, 3]
+            found[k] = True
+    return poses, found
+
+
+def keyframe_poses(sequence: EurocSequence, keyframes: list[tuple[int, int]], poses_tum, ground_truth: bool,
+                    tum_frame: str, config: ReconstructionConfig, T_body_rect: np.ndarray
+                    ) -> tuple[np.ndarray, str]:
+    """``T_world_rect`` ``(K, 4, 4)`` of the key-frames and a description of where the poses came from."""
+    if poses_tum is not None and ground_truth:
+        raise InputError("poses: give either a TUM pose file or ground_truth, not both")
+    if poses_tum is not None:
+        if tum_frame not in ("body", "cam0"):
+            raise InputError(f"tum_frame: expected 'body' or 'cam0', got {tum_frame!r}")
+        source, trajectory = Path(poses_tum), read_trajectory(poses_tum, format="tum")
+        T_cam0_rect = np.linalg.inv(sequence.cam0.T_body_cam) @ T_body_rect
+        T_frame_rect = T_body_rect if tum_frame == "body" else T_cam0_rect
+        description = f"tum ({tum_frame}): {source}"
+    else:
+        if sequence.groundtruth is None:
+            raise InputError(f"{sequence.mav0}: no ground truth (state_groundtruth_estimate0); give the "
+                             "key-frame poses as a TUM file")
+        source, trajectory = sequence.mav0 / "state_groundtruth_estimate0", sequence.groundtruth
+        T_frame_rect, description = T_body_rect, "groundtruth"
+    t_ns = np.array([t for _, t in keyframes], np.int64)
+    poses, found = poses_at(trajectory, t_ns, config.pose_tolerance_ns, config.max_pose_gap_ns)
+    if not found.all():
+        missing = [keyframes[k] for k in np.flatnonzero(~found)]
+        listed = ", ".join(f"frame {i} (t_ns {t})" for i, t in missing[:5]) + (" ..." if len(missing) > 5 else "")
+        span = f"{int(trajectory.t_ns[0])}..{int(trajectory.t_ns[-1])}" if len(trajectory) else "nothing"
+        raise InputError(f"{source}: no pose for {len(missing)} of {len(keyframes)} key-frames (none within "
+                         f"{config.pose_tolerance_ns} ns, nor two around at most {config.max_pose_gap_ns} ns "
+                         f"apart; the poses span t_ns {span}): {listed}")
+    return poses @ T_frame_rect, description
+
+
+def open_stereo(sequence_path) -> EurocSequence:
+    sequence = EurocSequence(sequence_path)
+    if sequence.rig is None:
+        raise InputError(f"{sequence.mav0}: no cam1 (right camera); dense reconstruction needs a stereo sequence")
+    return sequence
+
+
+def integrate_keyframes(seq: EurocSequence, rectifier: StereoRectifier, keyframes: list[tuple[int, int]],
+                        T_world_rect: np.ndarray, config: ReconstructionConfig, progress: bool = True) -> dict:
+    """Dense points of every key-frame merged into one :class:`VoxelMap`.
+
+    Returns:
+        ``voxel_map``, ``keyframes`` (per used key-frame: its frame, the share of pixels with a disparity
+        and the :class:`IntegrationStats`), ``skipped`` (key-frames without a right image),
+        ``camera_xyz`` ``(K, 3)`` and ``timings_s``.
+    """
+    camera = rectifier.rectified.left
+    voxel_map = VoxelMap(camera, config.voxel)
+    timings = dict.fromkeys(("read_rectify", "disparity", "points", "merge"), 0.0)
+    used, skipped, camera_xyz = [], [], []
+
+    def timed(step, function, *args):
+        clock = time.perf_counter()
+        result = function(*args)
+        timings[step] += time.perf_counter() - clock
+        return result
+
+    bar = tqdm(total=len(keyframes), desc="reconstruct", unit="key-frame", disable=not progress)
+    for number, ((index, t_ns), pose) in enumerate(zip(keyframes, T_world_rect)):
+        partner = seq.stereo_partner(index)
+        if partner is None:
+            skipped.append({"frame_index": index, "t_ns": t_ns, "reason": "no right image"})
+        else:
+            left, right = timed("read_rectify", lambda: rectifier.rectify(
+                seq.image("cam0", index, gray=False), seq.image("cam1", partner, gray=False)))
+            disparity = timed("disparity", compute_disparity, left, right, config.dense)
+            points = timed("points", points_from_disparity, disparity, camera, rectifier.baseline_m, left,
+                           config.dense)
+            stats = timed("merge", voxel_map.integrate, points, pose, number)
+            used.append({"frame_index": index, "t_ns": t_ns,
+                         "disparity_valid_fraction": float(np.isfinite(disparity).mean()), **stats.to_dict()})
+            camera_xyz.append(pose[:3, 3])
+            bar.set_postfix(points=len(voxel_map))
+        bar.update(1)
+    bar.close()
+    return {"voxel_map": voxel_map, "keyframes": used, "skipped": skipped,
+            "camera_xyz": np.array(camera_xyz).reshape(-1, 3), "timings_s": timings}

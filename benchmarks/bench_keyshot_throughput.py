@@ -82,25 +82,22 @@ def keyshot_pipeline(path: Path, config=None) -> int:
     """The streaming pipeline over the source as `keyshot video` drives it, without writing anything: decoding in
     one thread (thinned to the pipeline's stride, a video's analysed frames straight to the working gray size),
     the motion estimation in a second, the rest here."""
-    from keyshot_torch.commands.video import keyshot_pipeline_for
+    from keyshot_torch.keyshot.video_run import keyshot_pipeline_for
     from keyshot_torch.sources.open import open_sequence, thinned
-    from keyshot_torch.stream import opencv_threads, staged_frames
+    from keyshot_torch.stream import drive, opencv_threads, staged_frames
 
     source = open_sequence(path)
     pipeline, prepare = keyshot_pipeline_for(source, config)
-    frames = 0
     with opencv_threads(1):
-        for _, frame in staged_frames(thinned(source, pipeline.stride, pipeline.working_size), prepare=prepare):
-            pipeline.process(frame)
-            frames += 1
-    pipeline.flush()
+        pairs = staged_frames(thinned(source, pipeline.stride, pipeline.working_size), prepare=prepare)
+        run = drive((frame for _, frame in pairs), pipeline, each=lambda frame, events: None)
     pipeline.result()
-    return frames
+    return run.items
 
 
 def decode_thinned(path: Path) -> int:
     """What the pass's decoding thread does: every frame decoded, the analysed ones converted to working gray."""
-    from keyshot_torch.commands.video import keyshot_pipeline_for
+    from keyshot_torch.keyshot.video_run import keyshot_pipeline_for
     from keyshot_torch.sources.open import open_sequence, thinned
 
     source = open_sequence(path)
@@ -111,10 +108,10 @@ def decode_thinned(path: Path) -> int:
 def keyshot_analysis(path: Path) -> tuple[float, float, int]:
     """``(seconds, cpu_seconds, frames)`` of the pipeline alone, on one thread, over frames decoded and converted
     to the working gray size beforehand."""
-    from keyshot_torch.commands.video import keyshot_pipeline_for
+    from keyshot_torch.keyshot.video_run import keyshot_pipeline_for
     from keyshot_torch.keyshot.pipeline import to_working_gray
     from keyshot_torch.sources.open import open_sequence
-    from keyshot_torch.stream import opencv_threads
+    from keyshot_torch.stream import drive, opencv_threads
     from keyshot_torch.types import Frame
 
     source = open_sequence(path)
@@ -123,9 +120,7 @@ def keyshot_analysis(path: Path) -> tuple[float, float, int]:
     frames = [Frame(f.index, f.t_ns, to_working_gray(f.image, size)) for f in source]
     with opencv_threads(1):
         start, cpu_start = time.perf_counter(), time.process_time()
-        for frame in frames:
-            pipeline.process(frame)
-        pipeline.flush()
+        drive(frames, pipeline, each=lambda frame, events: None)
         pipeline.result()
         seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     return seconds, cpu_seconds, len(frames)

@@ -59,7 +59,7 @@ def bench_pipeline(frames: int, every: int) -> None:
         pipeline.process(frame)
         if (frame.index + 1) % every == 0:
             rows.append((frame.index + 1, rss_mb()))
-    pipeline.flush()
+    pipeline.finish()
     print("(a) KeyShotPipeline, 512x384 at 10 fps")
     print("frames  RSS MB")
     for n, mb in rows:

@@ -230,7 +230,7 @@ class Decision:
     is not a key-frame.
     """
 
-    frame_index: int
+    index: int
     t_ns: int
     is_keyframe: bool
     reason: str | None = None

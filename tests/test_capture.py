@@ -164,7 +164,7 @@ def test_replay_emits_json_lines_that_parse_and_match_the_out_file(stereo_run):
 def test_learned_keyframes_equal_the_learned_selector_run_alone(stereo_run, observations, policies):
     _, events, _ = stereo_run
     decisions, stats = run_selector(LearnedSelector(policy=OnnxPolicy(policies["random"])), observations)
-    alone = [d.frame_index for d in decisions if d.is_keyframe]
+    alone = [d.index for d in decisions if d.is_keyframe]
     assert len(alone) >= 3  # the random policy takes several key-frames, so the comparison means something
     assert keyframes(events, "learned") == alone
     probabilities = {e["frame"]: e["probability"] for e in events
@@ -208,7 +208,7 @@ def test_disagreement_records_exactly_where_two_selectors_differ(world, policies
 def test_tracking_lost_on_blank_frames_and_regained(world, policies):
     session = CaptureSession(policies["periodic"], "interval", keyshots=False)
     events = []
-    for frame in EurocSequence(world).frames(stop=32):
+    for frame in EurocSequence(world).cam0_frames(stop=32):
         if 20 <= frame.index < 25:
             frame = dataclasses.replace(frame, image=np.zeros_like(frame.image))
         events += session.process(frame)
@@ -218,7 +218,7 @@ def test_tracking_lost_on_blank_frames_and_regained(world, policies):
 
 
 def test_imu_given_apart_from_the_frames_is_the_same_input(world, policies):
-    frames = list(EurocSequence(world).frames(stop=20))
+    frames = list(EurocSequence(world).cam0_frames(stop=20))
     runs = []
     for separate in (False, True):
         session = CaptureSession(policies["random"], "interval", keyshots=False)

@@ -110,7 +110,7 @@ def test_real_stereo_pairs_and_imu_blocks(micro):
         expected = micro.imu.t_ns[(micro.imu.t_ns > t[k - 1]) & (micro.imu.t_ns <= t[k])]
         assert np.array_equal(pairs[k].imu.t_ns, expected) and len(expected) == 10
     # Starting later attaches the same block as a full pass.
-    later = next(micro.frames(start=3, stop=4))
+    later = next(micro.cam0_frames(start=3, stop=4))
     assert later.index == 3 and np.array_equal(later.imu.t_ns, pairs[3].imu.t_ns)
     rgb = micro.image("cam0", 0, gray=False)
     assert rgb.shape == (480, 752, 3) and np.array_equal(rgb[..., 0], pairs[0].left)

@@ -78,7 +78,7 @@ def streamed(worlds):
     events = []
     for k, frame in enumerate(worlds[0].euroc.frames()):
         events += [(k, e) for e in pipeline.process(frame)]
-    return pipeline, events, pipeline.flush()
+    return pipeline, events, pipeline.finish()
 
 
 @pytest.fixture(scope="module")
@@ -135,10 +135,10 @@ def test_streaming_events_match_the_result_within_the_latency(streamed, results)
     pipeline, events, flushed = streamed
     result = results[0]
     everything = [e for _, e in events] + flushed
-    assert [e.frame for e in everything if e.kind == "keyframe"] == list(result.keyframes)
+    assert [e.index for e in everything if e.kind == "keyframe"] == list(result.keyframes)
     assert [e.segment for e in everything if e.kind == "segment"] == list(result.segments)
     assert [e.loop_closure for e in everything if e.kind == "revisit"] == list(result.loop_closures)
-    assert all(processed - e.frame <= pipeline.latency for processed, e in events)
+    assert all(processed - e.index <= pipeline.latency for processed, e in events)
     assert pipeline.latency == 32 + 15 + 20  # δ + peak window + boundary look-ahead (window and floor)
 
 
@@ -154,7 +154,7 @@ def test_same_input_same_result(worlds, results):
 
 
 def test_the_opencv_warp_matches_the_kornia_layer(worlds):
-    gray = [to_working_gray(f.image, (512, 384)) for f in worlds[0].euroc.frames(100, 102)]
+    gray = [to_working_gray(f.image, (512, 384)) for f in worlds[0].euroc.cam0_frames(100, 102)]
     estimator = MotionEstimator()
     estimator.update(gray[0])
     motion = estimator.update(gray[1])
@@ -214,8 +214,8 @@ def test_bad_frames_raise_typed_errors():
     pipeline.process(Frame(0, 100, textured(0)))
     with pytest.raises(InputError, match="does not increase"):
         pipeline.process(Frame(1, 100, textured(1)))
-    pipeline.flush()
-    with pytest.raises(InputError, match="flushed"):
+    pipeline.finish()
+    with pytest.raises(InputError, match="finished"):
         pipeline.process(Frame(2, 200, textured(2)))
     with pytest.raises(InputError, match="delta_s"):
         KeyShotConfig(delta_s=0)
@@ -244,7 +244,7 @@ def test_a_faster_source_is_analysed_at_10_fps(worlds, results):
                    Frame(2 * frame.index + 1, frame.t_ns + 50_000_000, None)]
     pipeline = KeyShotPipeline(fps=20.0)
     assert pipeline.stride == 2 and pipeline.analysis_fps == 10.0
-    streamed = [e for f in frames for e in pipeline.process(f)] + pipeline.flush()
+    streamed = [e for f in frames for e in pipeline.process(f)] + pipeline.finish()
     slow, fast = results[1], pipeline.result()
     n = len(frames)
     assert fast.frames == n and fast.fps == 20.0 and fast.keyframes == tuple(2 * k for k in slow.keyframes)
@@ -254,7 +254,7 @@ def test_a_faster_source_is_analysed_at_10_fps(worlds, results):
     assert [(c.frame, c.matched_frame) for c in fast.loop_closures] == [
         (2 * c.frame, 2 * c.matched_frame) for c in slow.loop_closures]
     assert [e.segment for e in streamed if e.kind == "segment"] == list(fast.segments)
-    assert [e.frame for e in streamed if e.kind == "keyframe"] == list(fast.keyframes)
+    assert [e.index for e in streamed if e.kind == "keyframe"] == list(fast.keyframes)
     np.testing.assert_array_equal(fast.consistency[::2], slow.consistency)
     np.testing.assert_allclose(fast.consistency[1:-1:2], 0.5 * (slow.consistency[:-1] + slow.consistency[1:]))
     assert fast.motion_flags[1::2] == ("skipped",) * (n // 2) and fast.motion_flags[::2] == slow.motion_flags
@@ -282,7 +282,7 @@ def test_a_faster_source_is_analysed_at_10_fps(worlds, results):
 # ------------------------------------------------------------------------------------------- the selector
 def test_keyshot_selector_gives_the_pipeline_keyframes(worlds):
     seq = worlds[1]
-    frames = list(seq.euroc.frames(0, 70))
+    frames = list(seq.euroc.cam0_frames(0, 70))
     observations = [FrameObservation(f.index, f.t_ns, (256, 192), np.zeros(0, np.int64), np.zeros((0, 2)),
                                      image=f.image) for f in frames]
     assert "keyshot" in SELECTORS
@@ -290,7 +290,7 @@ def test_keyshot_selector_gives_the_pipeline_keyframes(worlds):
     decisions, stats = run_selector(selector, observations)
     assert selector.latency == KeyShotPipeline().latency
     reference = run_keyshot(frames, KeyShotConfig(max_gap_s=3.0), progress=False)
-    chosen = [d.frame_index for d in decisions if d.is_keyframe]
+    chosen = [d.index for d in decisions if d.is_keyframe]
     assert chosen == sorted(set(reference.keyframes) | {0})
     assert {d.reason for d in decisions if d.is_keyframe} <= {"first", "keyframe", "keyshot"}
     assert set(stats[10]) == set(selector.stats_keys)

@@ -10,7 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from keyshot_torch.commands.video import EncodedFrame, FrameKeeper, encode_frame, video_command, write_video_run
+from keyshot_torch.keyshot.frame_store import EncodedFrame, FrameKeeper, encode_frame
+from keyshot_torch.commands.video import video_command
+from keyshot_torch.keyshot.video_run import write_video_run
 from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.keyshot.pipeline import run_keyshot
 from keyshot_torch.keyshot.plots import plot_consistency, plot_scene_similarity, plot_similarity_matrix
@@ -199,7 +201,7 @@ class FakePipeline:
             events.append(KeyShotEvent("revisit", self.closure_frame, loop_closure=self.closures[-1]))
         return events
 
-    def flush(self):
+    def finish(self):
         start = self.segments[-1].end + 1 if self.segments else 0
         if start < len(self.t_ns):
             end = len(self.t_ns) - 1

@@ -86,8 +86,8 @@ def test_every_segment_has_a_keyframe_and_events_respect_the_latency():
         segmenter = StreamingSegmenter(params)
         for k, value in enumerate(curve):
             for event in segmenter.push(value):
-                assert k - event.frame <= segmenter.latency
-        segmenter.flush()
+                assert k - event.index <= segmenter.latency
+        segmenter.finish()
         segments, keyframes = segmenter.segments, segmenter.keyframes
         assert segments[0].start == 0 and segments[-1].end == 299
         assert all(a.end + 1 == b.start for a, b in zip(segments, segments[1:]))
@@ -123,8 +123,8 @@ def test_single_frame_empty_and_bad_values():
     segmenter = StreamingSegmenter(PARAMS)
     with pytest.raises(ShapeError, match="frame 0"):
         segmenter.push(float("nan"))
-    segmenter.flush()
-    with pytest.raises(InputError, match="flushed"):
+    segmenter.finish()
+    with pytest.raises(InputError, match="finished"):
         segmenter.push(0.5)
     with pytest.raises(InputError, match="boundary_depth"):
         SegmentParams(10, 0.0, 0.0, 10, 0.0, None, 0)

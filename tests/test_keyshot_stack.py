@@ -120,7 +120,7 @@ def test_streaming_equals_batch_and_latency_is_delta():
         for t, accumulated in stack.push(similarities[k], motions[k]):
             assert t == k - delta
             got[t] = accumulated
-    for t, accumulated in stack.flush():
+    for t, accumulated in stack.finish():
         got[t] = accumulated
     assert sorted(got) == list(range(n))
     assert np.allclose(np.stack([got[t] for t in range(n)]), batch)

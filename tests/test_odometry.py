@@ -104,7 +104,7 @@ class DelayedEvery(Selector):
         self._held.append(obs)
         return self._emit(len(self._held) > self.latency)
 
-    def flush(self):
+    def finish(self):
         out = []
         while self._held:
             out += self._emit(True)
@@ -130,7 +130,7 @@ def test_exact_observations_give_the_true_trajectory(back_end):
                               OdometryConfig(back_end=back_end), front_end=front_end)
     result = odometry.run(_frames(21))
     assert result.frames == 21 and not result.failures
-    assert [d.frame_index for d in result.keyframes] == [0, 4, 8, 12, 16, 20]
+    assert [d.index for d in result.keyframes] == [0, 4, 8, 12, 16, 20]
     assert _position_errors(result).max() < 1e-4
     truth = np.array([_true_body_pose(i) for i in range(21)])
     assert np.abs(result.T_world_body[:, :3, :3] - truth[:, :3, :3]).max() < 1e-5
@@ -142,7 +142,7 @@ def test_exact_observations_give_the_true_trajectory(back_end):
 def test_a_late_selector_re_anchors_at_the_decided_frame():
     result = StereoOdometry(_rig(), DelayedEvery(every=5, latency=3), OdometryConfig(back_end="closed-form"),
                             front_end=ExactFrontEnd()).run(_frames(23))
-    assert [d.frame_index for d in result.keyframes] == [0, 5, 10, 15, 20]
+    assert [d.index for d in result.keyframes] == [0, 5, 10, 15, 20]
     assert not result.failures
     assert _position_errors(result).max() < 1e-4
 
@@ -157,7 +157,7 @@ def test_missing_depth_and_lost_tracks_are_reported_failures_not_exceptions():
     assert got == [(3, "keyframe", "tracked-pose"), (4, "track", "constant-velocity"),
                    (9, "track", "constant-velocity")]
     assert "0 stereo points shared with key-frame 0" in result.failures[0].detail
-    reasons = {d.frame_index: d.reason for d in result.keyframes}
+    reasons = {d.index: d.reason for d in result.keyframes}
     assert reasons[4] == "recovery" and reasons[9] == "interval"  # 9 is also the selector's key-frame
     assert result.frames == 13
     assert _position_errors(result).max() < 1e-3  # constant velocity is exact on this trajectory

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from keyshot_torch.commands.reconstruct import _keyframe_poses, reconstruct_command
+from keyshot_torch.commands.reconstruct import reconstruct_command
 from keyshot_torch.config import load_config
 from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.evaluation.reconstruction_accuracy import distance_to_quads
@@ -24,7 +24,7 @@ from keyshot_torch.reconstruction.dense import (
     points_from_disparity,
 )
 from keyshot_torch.reconstruction.io import read_mesh_ply, read_points_ply, write_mesh_ply, write_points_ply
-from keyshot_torch.reconstruction.run import poses_at
+from keyshot_torch.reconstruction.run import keyframe_poses, poses_at
 from keyshot_torch.reconstruction.surface import TriangleMesh, reconstruct_surface
 from keyshot_torch.reconstruction.voxel import VoxelMap, view_cuboid
 from keyshot_torch.types import Camera
@@ -434,8 +434,8 @@ def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, 
     write_tum(tmp_path / "cam0.tum", Trajectory.from_poses(seq.groundtruth.t_ns, T_world_cam0))
     keyframes = [(i, int(seq.cam0_t_ns[i])) for i in range(4)]
     T_body_rect = seq.cam0.T_body_cam  # an ideal rig needs no rectifying rotation
-    from_body, _ = _keyframe_poses(seq, keyframes, tmp_path / "gt.tum", False, "body", FAST, T_body_rect)
-    from_cam0, _ = _keyframe_poses(seq, keyframes, tmp_path / "cam0.tum", False, "cam0", FAST, T_body_rect)
+    from_body, _ = keyframe_poses(seq, keyframes, tmp_path / "gt.tum", False, "body", FAST, T_body_rect)
+    from_cam0, _ = keyframe_poses(seq, keyframes, tmp_path / "cam0.tum", False, "cam0", FAST, T_body_rect)
     assert np.allclose(from_body, from_cam0, atol=1e-9)
 
 

@@ -28,7 +28,7 @@ def test_real_static_euroc_window_gives_no_visual_keyframes():
             # ORB-SLAM3's inertial modes insert every 0.5 s regardless of motion (rule c3)
             assert {d.reason for d in keyframes[1:]} == {"orb_c3"}
             continue
-        assert [(d.frame_index, d.reason) for d in keyframes] == [(0, "first")], name
+        assert [(d.index, d.reason) for d in keyframes] == [(0, "first")], name
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ FAR, CLOSE = 10.0, 1.0  # metres; close = below 35 x 0.11 m
 
 
 def keyframes(decisions):
-    return [(d.frame_index, d.reason) for d in decisions if d.is_keyframe]
+    return [(d.index, d.reason) for d in decisions if d.is_keyframe]
 
 
 def frames_of(id_lists, depth=FAR):

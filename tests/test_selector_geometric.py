@@ -19,7 +19,7 @@ FPS = 20.0
 
 
 def keyframes(decisions):
-    return [(d.frame_index, d.reason) for d in decisions if d.is_keyframe]
+    return [(d.index, d.reason) for d in decisions if d.is_keyframe]
 
 
 def camera_at(angle_deg, azimuth_deg=0.0, distance=2.0):
@@ -204,7 +204,7 @@ NONE = [5] * 9
 def test_balance_picks_the_best_centred_passing_frame_of_the_window():
     frames = tilted_frames([NONE, NONE, LEFT_TWO_COLUMNS, ALL, LEFT_TWO_COLUMNS, LEFT_TWO_COLUMNS])
     sel = GeometricSelector()
-    emitted = [[d.frame_index for d in sel.process(f)] for f in frames]
+    emitted = [[d.index for d in sel.process(f)] for f in frames]
     assert emitted == [[0], [1], [], [], [], [2, 3, 4, 5]]  # frame 2 opened the window, closed at 2 + 3
     decisions, stats = run_selector(sel, frames)
     assert keyframes(decisions) == [(0, "first"), (3, "ind_balance")]
@@ -224,18 +224,18 @@ def test_collapsing_matches_close_the_window_early():
     frames[3] = dataclasses.replace(f3, point_ids=f3.point_ids[:60], uv=f3.uv[:60],
                                     positions_xyz=f3.positions_xyz[:60], normals_xyz=f3.normals_xyz[:60])
     sel = GeometricSelector()
-    emitted = [[d.frame_index for d in sel.process(f)] for f in frames[:4]]
+    emitted = [[d.index for d in sel.process(f)] for f in frames[:4]]
     assert emitted[3][:1] == [2]  # closed at frame 3, not at frame 5
     decisions, _ = run_selector(sel, frames)
     assert keyframes(decisions)[:2] == [(0, "first"), (2, "ind")]
 
 
-def test_flush_closes_an_open_window():
+def test_finish_closes_an_open_window():
     frames = tilted_frames([NONE, NONE, LEFT_TWO_COLUMNS, ALL])
     sel = GeometricSelector()
-    emitted = [d.frame_index for f in frames for d in sel.process(f)]
+    emitted = [d.index for f in frames for d in sel.process(f)]
     assert emitted == [0, 1]
-    assert [(d.frame_index, d.reason) for d in sel.flush()] == [(2, None), (3, "ind_balance")]
+    assert [(d.index, d.reason) for d in sel.finish()] == [(2, None), (3, "ind_balance")]
 
 
 def test_an_imu_keyframe_supersedes_the_open_window():

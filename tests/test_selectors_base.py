@@ -39,7 +39,7 @@ class Delayed(Selector):
             out.append(self._decide(self._held.pop(0)))
         return out
 
-    def flush(self):
+    def finish(self):
         out = [self._decide(o) for o in self._held]
         self._held = []
         return out
@@ -68,14 +68,14 @@ def test_record_rejects_keys_other_than_the_declared_ones():
 def test_run_selector_collects_one_decision_and_one_stats_record_per_frame():
     frames = [id_frame(i, np.arange(30)) for i in range(7)]
     decisions, stats = run_selector(Delayed([0, 4], latency=2), frames)
-    assert [d.frame_index for d in decisions] == list(range(7))
-    assert [d.frame_index for d in decisions if d.is_keyframe] == [0, 4]
+    assert [d.index for d in decisions] == list(range(7))
+    assert [d.index for d in decisions if d.is_keyframe] == [0, 4]
     assert [s["held"] for s in stats] == [1, 2, 3, 3, 3, 3, 3]
 
 
 def test_run_selector_detects_a_broken_contract():
     class Skips(Delayed):
-        def flush(self):
+        def finish(self):
             return []
     with pytest.raises(RuntimeError, match="do not match"):
         run_selector(Skips([0]), [id_frame(i, np.arange(30)) for i in range(5)])
@@ -86,8 +86,8 @@ def test_any_of_merges_children_in_order_with_the_first_firing_reason():
     combined = AnyOf([IntervalSelector(IntervalConfig(every_frames=5)), Delayed([0, 3, 5], latency=2)])
     assert combined.latency == 2
     decisions, stats = run_selector(combined, frames)
-    assert [d.frame_index for d in decisions] == list(range(12))
-    assert [(d.frame_index, d.reason) for d in decisions if d.is_keyframe] == [
+    assert [d.index for d in decisions] == list(range(12))
+    assert [(d.index, d.reason) for d in decisions if d.is_keyframe] == [
         (0, "first"), (3, "delayed"), (5, "interval"), (10, "interval")]
     assert set(stats[0]) == {"interval/frames_since_key", "interval/seconds_since_key", "delayed/held"}
     assert combined.stats_keys == tuple(stats[0])
@@ -96,8 +96,8 @@ def test_any_of_merges_children_in_order_with_the_first_firing_reason():
 def test_any_of_emits_only_what_every_child_has_decided():
     combined = AnyOf([IntervalSelector(), Delayed([], latency=2)])
     out = [combined.process(id_frame(i, np.arange(30))) for i in range(3)]
-    assert [[d.frame_index for d in o] for o in out] == [[], [], [0]]
-    assert [d.frame_index for d in combined.flush()] == [1, 2]
+    assert [[d.index for d in o] for o in out] == [[], [], [0]]
+    assert [d.index for d in combined.finish()] == [1, 2]
 
 
 def test_any_of_rejects_duplicate_child_names():
@@ -113,7 +113,7 @@ NEEDS_MORE = {"keyshot": "images (tests/test_keyshot_pipeline.py)", "learned": "
 def test_every_registered_selector_keeps_the_contract(name, orbit_with_imu):
     sel = make_selector(name)
     decisions, stats = run_selector(sel, orbit_with_imu)
-    assert [d.frame_index for d in decisions] == [o.index for o in orbit_with_imu]
+    assert [d.index for d in decisions] == [o.index for o in orbit_with_imu]
     assert decisions[0] == Decision(0, orbit_with_imu[0].t_ns, True, "first")
     assert all(d.reason is not None for d in decisions if d.is_keyframe)
     assert all(d.reason is None for d in decisions if not d.is_keyframe)
@@ -171,6 +171,6 @@ def test_register_selector_extends_the_registry(monkeypatch):
 
     register_selector("every", Every, EveryConfig)
     decisions, _ = run_selector(make_selector("every", {"every": 3}), [id_frame(i, [1]) for i in range(7)])
-    assert [d.frame_index for d in decisions if d.is_keyframe] == [0, 3, 6]
+    assert [d.index for d in decisions if d.is_keyframe] == [0, 3, 6]
     with pytest.raises(InputError, match="already registered"):
         register_selector("every", Every, EveryConfig)

@@ -175,7 +175,7 @@ trainer: {{max_epochs: 3, log_every_n_steps: 1}}
     runs = {}
     for name, policy in (("torch", torch_policy), ("onnx", onnx_policy)):
         runs[name] = run_selector(LearnedSelector(LearnedConfig(threshold=threshold), policy=policy), observations)
-    keys = {name: [d.frame_index for d in decisions if d.is_keyframe] for name, (decisions, _) in runs.items()}
+    keys = {name: [d.index for d in decisions if d.is_keyframe] for name, (decisions, _) in runs.items()}
     assert keys["torch"] == keys["onnx"] and len(keys["torch"]) >= 3
     p_torch = np.array([s["probability"] for s in runs["torch"][1]])
     p_onnx = np.array([s["probability"] for s in runs["onnx"][1]])

@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 from tqdm import tqdm
 
-from keyshot_torch.commands import video
-from keyshot_torch.commands.video import DecodedFrame, FrameKeeper, encode_jpeg, run_pass, write_video_run
+from keyshot_torch.keyshot import frame_store
+from keyshot_torch.keyshot import video_run as video
+from keyshot_torch.keyshot.frame_store import DecodedFrame, FrameKeeper, encode_jpeg
+from keyshot_torch.keyshot.video_run import run_pass, write_video_run
 from keyshot_torch.errors import InputError
 from keyshot_torch.keyshot.result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
 from keyshot_torch.stream import opencv_threads, staged_frames
@@ -88,7 +90,7 @@ class FakePipeline:
         t = frame.index - self.latency
         return self._events(t) if t >= 0 else []
 
-    def flush(self) -> list[KeyShotEvent]:
+    def finish(self) -> list[KeyShotEvent]:
         n = len(self.t_ns)
         return [event for t in range(max(0, n - self.latency), n) for event in self._events(t)]
 
@@ -174,7 +176,7 @@ def test_a_failing_pass_stops_the_threads_and_leaves_no_output(tmp_path, monkeyp
 def test_decoded_frame_encodes_once_when_first_asked(monkeypatch):
     image = np.random.default_rng(0).integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8)
     calls = []
-    monkeypatch.setattr(video, "encode_jpeg", lambda *args: calls.append(args[1:]) or encode_jpeg(*args))
+    monkeypatch.setattr(frame_store, "encode_jpeg", lambda *args: calls.append(args[1:]) or encode_jpeg(*args))
     frame = DecodedFrame(Frame(3, 0, image), thumbnail_width=32)
     keeper = FrameKeeper(recent=2)
     keeper.add(frame)  # archived (stride 1): the thumbnail is made
@@ -244,7 +246,7 @@ def test_sparse_archive_when_the_pipeline_reports_its_key_models(tmp_path, monke
 # ----------------------------------------------------------------------------------------- no torch
 
 def test_the_streaming_pass_imports_no_torch():
-    code = ("import sys, keyshot_torch.keyshot.pipeline, keyshot_torch.commands.video; "
+    code = ("import sys, keyshot_torch.keyshot.pipeline, keyshot_torch.keyshot.video_run; "
             "print(sorted(m for m in ('torch', 'kornia') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr

@@ -39,6 +39,7 @@ the IMU trigger off, and up to the differences listed in :func:`dagger_labels` w
 from __future__ import annotations
 
 import dataclasses
+import threading
 from typing import Sequence
 
 import numpy as np
@@ -48,6 +49,7 @@ from keyshot_torch.policy.features import FEATURE_NAMES, PolicyFeatureExtractor
 from keyshot_torch.selectors.base import run_selector
 from keyshot_torch.selectors.geometric import GeometricConfig, GeometricSelector, ImuTrigger
 from keyshot_torch.selectors.learned import LearnedConfig, LearnedSelector
+from keyshot_torch.stream import drive
 from keyshot_torch.types import FrameObservation, ImuSamples
 
 
@@ -66,15 +68,31 @@ def segments(keyframes: np.ndarray) -> list[slice]:
     return [slice(a + 1, b + 1) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
+class _TeacherForcedFeatures:
+    """A stage giving each frame's policy features against the last of the given key-frames before it."""
+
+    latency = 0
+
+    def __init__(self, keyframes: np.ndarray):
+        self.keyframes = keyframes
+        self.extractor = PolicyFeatureExtractor()
+        self.position = 0
+
+    def process(self, obs: FrameObservation) -> list[np.ndarray]:
+        features = self.extractor.step(obs)
+        if self.keyframes[self.position] or self.position == 0:
+            self.extractor.mark_keyframe()
+        self.position += 1
+        return [features]
+
+    def finish(self) -> list[np.ndarray]:
+        return []
+
+
 def teacher_forced_features(observations: Sequence[FrameObservation], keyframes: np.ndarray) -> np.ndarray:
     """Features of every frame against the last of ``keyframes`` before it. Shape: ``(N, F)`` float32."""
-    extractor = PolicyFeatureExtractor()
-    out = np.zeros((len(observations), len(FEATURE_NAMES)), dtype=np.float32)
-    for k, obs in enumerate(observations):
-        out[k] = extractor.step(obs)
-        if keyframes[k] or k == 0:
-            extractor.mark_keyframe()
-    return out
+    rows = drive(observations, _TeacherForcedFeatures(keyframes)).outputs
+    return np.array(rows, dtype=np.float32).reshape(len(observations), len(FEATURE_NAMES))
 
 
 def rollout(policy, observations: Sequence[FrameObservation], threshold: float = 0.5
@@ -95,18 +113,27 @@ def visual_answer(observations: Sequence[FrameObservation], key: int, stop: int,
     """The first frame after ``key`` that the teacher's visual criteria take given ``key`` as the last key-frame,
     if it is at most ``stop``; else None."""
     selector = GeometricSelector(dataclasses.replace(config, imu=False))
-    for k in range(key, len(observations)):
-        for d in selector.process(observations[k]):
-            if d.frame_index > stop:
-                return None
-            if d.is_keyframe and d.frame_index > key:
-                return d.frame_index
-        if k - selector.latency > stop:
-            return None
-    for d in selector.flush():
-        if d.is_keyframe and key < d.frame_index <= stop:
-            return d.frame_index
-    return None
+    answer: list[int | None] = []
+    done = threading.Event()
+    processed = [key - 1]  # the position of the latest frame processed
+
+    def take(obs: FrameObservation | None, decisions) -> None:
+        for d in decisions:
+            if done.is_set():
+                return
+            if d.index > stop:
+                answer.append(None)
+            elif d.is_keyframe and d.index > key:
+                answer.append(d.index)
+            if answer:
+                done.set()
+        if obs is not None:
+            processed[0] += 1
+            if processed[0] - selector.latency > stop:
+                done.set()
+
+    drive(observations[key:], selector, each=take, stop=done)
+    return answer[0] if answer else None
 
 
 def _imu_window(observations: Sequence[FrameObservation], index: int, window_s: float) -> ImuSamples:

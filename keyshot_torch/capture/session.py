@@ -301,10 +301,10 @@ class CaptureSession:
                           else _stereo_front_end(rig, analytic.needs_image))
         self.pipeline = None
         if keyshots:
-            from ..keyshot.pipeline import KeyShotPipeline
+            from ..keyshot.pipeline import pipeline_for
 
-            config = keyshot_config or KeyShotConfig()
-            self.pipeline = KeyShotPipeline(config, fps if config.fps is None else None)
+            self.pipeline = pipeline_for(fps, keyshot_config)
+        self.latency = max(analytic.latency, 0 if self.pipeline is None else self.pipeline.latency)
         self.latency_ms: dict[str, list[float]] = {c: [] for c in COMPONENTS}
         self.counts = dict.fromkeys(("keyframes_learned", "keyframes_analytic", "keyframes_keyshot", "keyshots",
                                      "revisits", "tracking_lost", "disagreements", "learned_only",
@@ -410,10 +410,10 @@ class CaptureSession:
         self._finished = True
         events: list[CaptureEvent] = []
         if self._frames:
-            for d in self.analytic.flush():
+            for d in self.analytic.finish():
                 events += self._compare(d)
             if self.pipeline is not None:
-                events += self._keyshot_events(self.pipeline.flush())
+                events += self._keyshot_events(self.pipeline.finish())
         index, t_ns = self._frames[-1] if self._frames else (-1, -1)
         events.append(SessionEnd(index, t_ns, reason, detail, self.frames))
         return events
@@ -434,24 +434,24 @@ class CaptureSession:
 
     def _compare(self, analytic: Decision) -> list[CaptureEvent]:
         """Events of one analytic decision: its key-frame, and a disagreement with the learned decision."""
-        learned, probability = self._learned_pending.pop(analytic.frame_index)
+        learned, probability = self._learned_pending.pop(analytic.index)
         events: list[CaptureEvent] = []
         if analytic.is_keyframe:
             self.counts["keyframes_analytic"] += 1
-            events.append(KeyframeEvent(analytic.frame_index, analytic.t_ns, self.analytic.name, analytic.reason,
+            events.append(KeyframeEvent(analytic.index, analytic.t_ns, self.analytic.name, analytic.reason,
                                         None))
         if analytic.is_keyframe != learned.is_keyframe:
             fired, name = (learned, LEARNED) if learned.is_keyframe else (analytic, self.analytic.name)
             self.counts["disagreements"] += 1
             self.counts["learned_only" if fired is learned else "analytic_only"] += 1
-            events.append(Disagreement(analytic.frame_index, analytic.t_ns, name, fired.reason, probability))
+            events.append(Disagreement(analytic.index, analytic.t_ns, name, fired.reason, probability))
         return events
 
     def _keyshot_events(self, keyshot_events) -> list[CaptureEvent]:
         """The key-shot method's events, its stream positions turned into source frames."""
         events: list[CaptureEvent] = []
         for e in keyshot_events:
-            index, t_ns = self._frames[e.frame]
+            index, t_ns = self._frames[e.index]
             if e.kind == "segment":
                 self.counts["keyshots"] += 1
                 keyshot_index, keyshot_t_ns = self._frames[e.segment.keyshot]

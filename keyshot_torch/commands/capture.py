@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import json
 import os
-import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,13 +35,13 @@ from typing import Callable, Iterator
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from ..capture.session import CaptureSession, analytic_params, default_analytic
 from ..errors import FormatError, InputError, KeyshotError
 from ..selectors import make_selector
 from ..sources.euroc import EurocSequence
 from ..sources.open import open_sequence
+from ..stream import INTERRUPTED, LIMIT, StreamRun, drive
 from ..types import StereoRig
 
 
@@ -75,7 +75,7 @@ def _euroc_frames(sequence: EurocSequence, stereo: bool) -> Iterator:
     missing = sorted(t for camera, t, _ in sequence.missing_images if camera == "cam0")
     gap = missing[0] if missing else None
     path = next((p for camera, t, p in sequence.missing_images if camera == "cam0" and t == gap), None)
-    frames = sequence.stereo_frames(gray=True) if stereo else sequence.frames(gray=True)
+    frames = sequence.stereo_frames(gray=True) if stereo else sequence.cam0_frames(gray=True)
     for frame in frames:
         if gap is not None and frame.t_ns > gap:
             break
@@ -171,6 +171,70 @@ def _build_session(source: CaptureSource, policy, policy_path, analytic: str | N
                           policy_name=str(policy_path))
 
 
+class _Replay:
+    """The replay as a stage of the frame loop: the source's frames (paced at their timestamps when ``realtime``,
+    each read timed) into the session with each frame's pose; a source or processing error ends the stream
+    (``failed``) with its reason instead of raising."""
+
+    def __init__(self, session: CaptureSession, source: CaptureSource, realtime: bool):
+        self.session, self.source, self.realtime = session, source, realtime
+        self.latency = 0
+        self.failed = threading.Event()
+        self.reason, self.detail = "", ""
+        self.source_ms: list[float] = []
+        self.late = 0
+
+    def frames(self):
+        period_s = 1.0 / self.source.fps if self.source.fps > 0 else 0.0
+        frames, clock = self.source.frames(), None
+        while True:
+            started = time.perf_counter()
+            try:
+                frame = next(frames, None)
+            except (KeyshotError, OSError, cv2.error) as exc:
+                self._fail("source_error", f"{type(exc).__name__}: {exc}")
+                return
+            if frame is None:
+                return
+            self.source_ms.append(1e3 * (time.perf_counter() - started))
+            if self.realtime:
+                clock = clock or (time.perf_counter(), int(frame.t_ns))
+                wait = clock[0] + (int(frame.t_ns) - clock[1]) * 1e-9 - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                elif -wait > period_s:
+                    self.late += 1
+            yield frame
+
+    def process(self, frame) -> list:
+        pose = self.source.poses[frame.index] if self.source.poses is not None else None
+        try:
+            return self.session.process(frame, pose)
+        except (KeyshotError, cv2.error) as exc:
+            self._fail("processing_error", f"frame {frame.index}: {type(exc).__name__}: {exc}")
+            return []
+
+    def finish(self) -> list:
+        return []
+
+    def _fail(self, reason: str, detail: str) -> None:
+        self.reason, self.detail = reason, detail
+        self.failed.set()
+
+    def end(self, run: StreamRun) -> tuple[str, str]:
+        """``(reason, detail)`` of the session's end after ``run``."""
+        if self.reason:
+            return self.reason, self.detail
+        if run.ended == INTERRUPTED:
+            return "interrupted", "stopped by the user"
+        if run.ended == LIMIT:
+            return "max_frames", ""
+        declared, frames = self.source.declared_frames, self.session.frames
+        if declared and frames < declared:
+            return "truncated", f"decoded {frames} of the {declared} frames the container declares"
+        return "end_of_stream", ""
+
+
 def capture_command(source: str | Path, policy_path: str | Path, analytic: str | None = None,
                     realtime: bool = False, out: str | Path | None = None, progress: bool = False,
                     max_frames: int | None = None) -> dict:
@@ -203,64 +267,27 @@ def capture_command(source: str | Path, policy_path: str | Path, analytic: str |
     opened = open_capture_source(source)
     session = _build_session(opened, policy, policy_path, analytic)
     lines = _EventLines(out)
-    source_ms: list[float] = []
-    reason, detail, late = "end_of_stream", "", 0
-    period_s = 1.0 / opened.fps if opened.fps > 0 else 0.0
-    bar = tqdm(total=opened.total if max_frames is None else min(max_frames, opened.total or max_frames),
-               desc="capture", unit="frame", disable=not progress, file=sys.stderr)
+    replay = _Replay(session, opened, realtime)
+    total = opened.total if max_frames is None else min(max_frames, opened.total or max_frames)
     try:
-        try:
-            frames = opened.frames()
-            clock = None
-            while True:
-                if max_frames is not None and session.frames >= max_frames:
-                    reason = "max_frames"
-                    break
-                started = time.perf_counter()
-                try:
-                    frame = next(frames, None)
-                except (KeyshotError, OSError, cv2.error) as exc:
-                    reason, detail = "source_error", f"{type(exc).__name__}: {exc}"
-                    break
-                if frame is None:
-                    if opened.declared_frames and session.frames < opened.declared_frames:
-                        reason = "truncated"
-                        detail = (f"decoded {session.frames} of the {opened.declared_frames} frames the "
-                                  "container declares")
-                    break
-                source_ms.append(1e3 * (time.perf_counter() - started))
-                if realtime:
-                    clock = clock or (time.perf_counter(), int(frame.t_ns))
-                    wait = clock[0] + (int(frame.t_ns) - clock[1]) * 1e-9 - time.perf_counter()
-                    if wait > 0:
-                        time.sleep(wait)
-                    elif -wait > period_s:
-                        late += 1
-                pose = opened.poses[frame.index] if opened.poses is not None else None
-                try:
-                    lines.emit(session.process(frame, pose))
-                except (KeyshotError, cv2.error) as exc:
-                    reason, detail = "processing_error", f"frame {frame.index}: {type(exc).__name__}: {exc}"
-                    break
-                bar.update(1)
-        except KeyboardInterrupt:
-            reason, detail = "interrupted", "stopped by the user"
+        run = drive(replay.frames(), replay, each=lambda frame, events: lines.emit(events), limit=max_frames,
+                    stop=replay.failed, interruptible=True, progress=progress, desc="capture", total=total,
+                    finish=False)
+        reason, detail = replay.end(run)
         lines.emit(session.finish(reason, detail))
     except BaseException:
         lines.discard()
         raise
-    finally:
-        bar.close()
     lines.commit()
 
-    session.latency_ms["source"] = source_ms
+    session.latency_ms["source"] = replay.source_ms
     counts = session.counts
     summary = {"source": str(source), "source_kind": opened.kind, "front_end": session.front_end_kind,
                "analytic": session.analytic.name, "policy": str(policy_path), "imu": int(opened.imu),
                "poses": "groundtruth" if opened.poses is not None else "none", "frames": session.frames,
                "end_reason": reason, "end_detail": detail, "events": lines.count, **counts,
                "disagreement_rate": counts["disagreements"] / session.frames if session.frames else 0.0,
-               "realtime": int(realtime), "late_frames": late}
+               "realtime": int(realtime), "late_frames": replay.late}
     summary.update(session.latency_summary())
     if out is not None:
         summary["out"] = str(out)

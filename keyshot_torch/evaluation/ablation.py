@@ -134,8 +134,6 @@ def _slam_cell(task: CellTask) -> dict:
 
 
 def _keyshot_cell(task: CellTask) -> dict:
-    import dataclasses
-    import itertools
 
     from ..keyshot.config import KeyShotConfig
     from ..keyshot.pipeline import run_keyshot
@@ -152,12 +150,9 @@ def _keyshot_cell(task: CellTask) -> dict:
 
     config = from_dict(KeyShotConfig, task.params, where=f"{task.cell}: params")
     source = open_sequence(task.sequence_path)
-    if config.fps is None and getattr(source, "fps", 0) > 0:
-        config = dataclasses.replace(config, fps=float(source.fps))
     labels = load_labels(Path(task.sequence_path) / "labels.json")
-    frames = source if task.frames is None else itertools.islice(source, task.frames)
     started = time.perf_counter()
-    result = run_keyshot(frames, config, progress=False)
+    result = run_keyshot(source, config, progress=False, limit=task.frames)
     wall_s = time.perf_counter() - started
     if labels["frames"] > result.frames:
         labels = cut_labels(labels, result.frames)

@@ -23,8 +23,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from tqdm import tqdm
-
 from ..config import from_dict, load_yaml
 from ..errors import InputError
 from ..files import staged_files
@@ -35,6 +33,7 @@ from ..selectors import make_selector
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..sources.keyframes_csv import write_keyframes_csv
 from ..sources.trajectory_io import write_tum
+from ..stream import drive
 from ..types import Trajectory
 from .ate import ErrorStats, associate, ate, fit_alignment, rpe, transform_trajectory
 from .plots import plot_trajectories
@@ -78,9 +77,9 @@ def run_odometry(sequence: EurocSequence, selector_name: str, selector_params: d
         raise InputError(f"{sequence.mav0}: mode 'stereo-inertial' needs imu0 (data.csv and sensor.yaml)")
     odometry = StereoOdometry(sequence.rig, selector, config, imu=imu, gravity_samples=gravity)
     total = len(sequence) if stop is None else min(stop, len(sequence))
-    with tqdm(total=total, desc=f"odometry {selector_name} {config.mode}", unit="frame",
-              disable=not progress) as bar:
-        result = odometry.run(sequence.stereo_frames(0, stop, gray=True), progress=lambda: bar.update(1))
+    drive(sequence.stereo_frames(0, stop, gray=True), odometry, each=lambda frame, observations: None,
+          progress=progress, desc=f"odometry {selector_name} {config.mode}", total=total)
+    result = odometry.result()
     return result, params
 
 

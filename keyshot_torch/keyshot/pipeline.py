@@ -50,10 +50,10 @@ from typing import Iterable
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from ..config import to_dict
 from ..errors import InputError, ShapeError
+from ..stream import drive
 from ..types import Frame
 from ..appearance.cell_histograms import CellHistograms
 from .config import KeyShotConfig
@@ -159,7 +159,7 @@ SKIPPED = "skipped"
 
 
 class KeyShotPipeline:
-    """Streaming key-shot method: :meth:`process` each frame, :meth:`flush` at the end, then :meth:`result`.
+    """Streaming key-shot method: :meth:`process` each frame, :meth:`finish` at the end, then :meth:`result`.
 
     Args:
         config: the method's settings (defaults: the published values).
@@ -209,7 +209,7 @@ class KeyShotPipeline:
         self._flags: list[str | None] = []
         self._mean_similarity: list[float] = []
         self._scene_histograms: list[np.ndarray] = []
-        self._flushed = False
+        self._finished = False
 
     @property
     def working_size(self) -> tuple[int, int]:
@@ -242,7 +242,7 @@ class KeyShotPipeline:
             segment = self._segment(event.segment)
             return KeyShotEvent(event.kind, segment.end, segment=segment)
         closure = None if event.loop_closure is None else self._closure(event.loop_closure)
-        return KeyShotEvent(event.kind, self._frame(event.frame), loop_closure=closure)
+        return KeyShotEvent(event.kind, self._frame(event.index), loop_closure=closure)
 
     def _spread(self, values: np.ndarray) -> np.ndarray:
         """Per-analysed-frame ``values`` ``(A, ...)`` as per-frame ``(N, ...)`` of the same dtype: an analysed frame
@@ -312,8 +312,8 @@ class KeyShotPipeline:
         """Take the next frame (a :class:`MeasuredFrame` from :meth:`measure`, or any frame; the image of a frame
         the pipeline does not analyse is not used and may be None); return the events that became final,
         ordered by frame."""
-        if self._flushed:
-            raise InputError("KeyShotPipeline.process: the pipeline was flushed; create a new one")
+        if self._finished:
+            raise InputError("KeyShotPipeline.process: the pipeline was finished; create a new one")
         position = self.frames
         if self._t_ns and int(frame.t_ns) <= self._t_ns[-1]:
             raise InputError(f"frame {frame.index}: t_ns {int(frame.t_ns)} does not increase "
@@ -359,28 +359,28 @@ class KeyShotPipeline:
         closure = self._scene.update(index, scene)
         if closure is not None:
             events.append(KeyShotEvent("revisit", index, loop_closure=closure))
-        return sorted(events, key=lambda e: e.frame)
+        return sorted(events, key=lambda e: e.index)
 
-    def flush(self) -> list[KeyShotEvent]:
+    def finish(self) -> list[KeyShotEvent]:
         """Decide everything still held back (end of the sequence); later calls return nothing."""
-        if self._flushed:
+        if self._finished:
             return []
-        self._flushed = True
+        self._finished = True
         events = []
-        for _, accumulated in self._stack.flush():
+        for _, accumulated in self._stack.finish():
             events += self._segmenter.push(float(accumulated.mean()))
-        events += self._segmenter.flush()
-        return sorted((self._event(e) for e in events), key=lambda e: e.frame)
+        events += self._segmenter.finish()
+        return sorted((self._event(e) for e in events), key=lambda e: e.index)
 
     def result(self) -> KeyShotResult:
-        """The whole sequence's result (flushes first if needed).
+        """The whole sequence's result (finishes first if needed).
 
         Per-frame values of the frames between analysed ones: the motion is the identity flagged
         :data:`SKIPPED` (the next analysed frame's motion spans the step) with zero confidence; the mean
         similarity, consistency, scene similarity and similarity-matrix columns are :meth:`_spread` from the
         analysed frames.
         """
-        self.flush()
+        self.finish()
         segmenter, scene = self._segmenter, self._scene
         n = self.frames
         keyframes = tuple(self._frame(f) for f in segmenter.keyframes)
@@ -424,21 +424,22 @@ class KeyShotPipeline:
                 "segment": {k: getattr(params, k) for k in params.__dataclass_fields__}}
 
 
-def pipeline_for(source, config: KeyShotConfig | None = None) -> KeyShotPipeline:
-    """A pipeline at ``config.fps`` when set, else at the source's ``fps`` when it has a positive one, else 10."""
+def pipeline_for(source=None, config: KeyShotConfig | None = None) -> KeyShotPipeline:
+    """The one place the key-shot pipeline's frame rate is chosen: ``config.fps`` when set, else the rate of
+    ``source`` (a source with a positive finite ``fps``, or that rate as a number), else 10."""
     config = config or KeyShotConfig()
     fps = config.fps
     if fps is None:
-        source_fps = getattr(source, "fps", None)
+        source_fps = source if isinstance(source, (int, float)) else getattr(source, "fps", None)
         fps = float(source_fps) if source_fps and np.isfinite(source_fps) and source_fps > 0 else None
     return KeyShotPipeline(config, fps)
 
 
 def run_keyshot(source: Iterable[Frame] | str | Path, config: KeyShotConfig | None = None,
-                progress: bool = True) -> KeyShotResult:
-    """Run the key-shot method over a whole source (a path is opened with ``open_sequence``), read as
-    `keyshot video` reads it (:func:`~keyshot_torch.sources.open.thinned` to the pipeline's stride and working
-    size), so both give the same result.
+                progress: bool = True, limit: int | None = None) -> KeyShotResult:
+    """Run the key-shot method over a whole source (a path is opened with ``open_sequence``), or its first
+    ``limit`` frames, read as `keyshot video` reads it (:func:`~keyshot_torch.sources.open.thinned` to the
+    pipeline's stride and working size), so both give the same result.
 
     The frame rate is chosen by :func:`pipeline_for`.
     """
@@ -448,7 +449,10 @@ def run_keyshot(source: Iterable[Frame] | str | Path, config: KeyShotConfig | No
         source = open_sequence(source)
     pipeline = pipeline_for(source, config)
     total = len(source) if hasattr(source, "__len__") else None
-    frames = thinned(source, pipeline.stride, pipeline.working_size)
-    for frame in tqdm(frames, total=total, desc="key-shots", unit="frame", disable=not progress):
-        pipeline.process(frame)
+    drive(thinned(source, pipeline.stride, pipeline.working_size), pipeline, each=_ignore, limit=limit,
+          progress=progress, desc="key-shots", total=total)
     return pipeline.result()
+
+
+def _ignore(item, outputs) -> None:
+    """Outputs a caller does not look at (the pipeline keeps its whole result)."""

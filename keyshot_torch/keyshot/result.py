@@ -34,12 +34,12 @@ class LoopClosure:
 class KeyShotEvent:
     """One streaming event, emitted ``latency`` frames (at most) after the frame it is about.
 
-    kind: ``"segment"`` (a segment closed: ``segment`` set), ``"keyframe"`` (``frame``), ``"revisit"``
-    (``loop_closure`` set).
+    kind: ``"segment"`` (a segment closed: ``segment`` set, ``index`` its last frame), ``"keyframe"`` (``index``),
+    ``"revisit"`` (``loop_closure`` set, ``index`` its frame).
     """
 
     kind: Literal["segment", "keyframe", "revisit"]
-    frame: int
+    index: int
     segment: Segment | None = None
     loop_closure: LoopClosure | None = None
 

@@ -132,7 +132,7 @@ class StreamingSegmenter:
     :meth:`push` takes the next frame's consistency and returns the events that became final: one
     ``"keyframe"`` event per key-frame (``frame`` = the key-frame) and one ``"segment"`` event per closed
     segment (``frame`` = its last frame), in frame order, each at most :attr:`latency` values after its frame.
-    :meth:`flush` decides the rest at the end of the sequence.
+    :meth:`finish` decides the rest at the end of the sequence.
 
     Attributes:
         latency: look-ahead in frames (see the module docstring).
@@ -167,14 +167,14 @@ class StreamingSegmenter:
 
     def push(self, value: float) -> list[KeyShotEvent]:
         if self._finished:
-            raise InputError("StreamingSegmenter.push: the segmenter was flushed; create a new one")
+            raise InputError("StreamingSegmenter.push: the segmenter was finished; create a new one")
         value = float(value)
         if not math.isfinite(value):
             raise ShapeError(f"StreamingSegmenter.push: consistency of frame {len(self.consistency)} is {value}")
         self.consistency.append(value)
         return self._advance()
 
-    def flush(self) -> list[KeyShotEvent]:
+    def finish(self) -> list[KeyShotEvent]:
         if self._finished:
             return []
         self._finished = True
@@ -271,7 +271,7 @@ def segment_consistency(consistency: np.ndarray, params: SegmentParams) -> tuple
     segmenter = StreamingSegmenter(params)
     for value in np.asarray(consistency, dtype=np.float64).ravel():
         segmenter.push(value)
-    segmenter.flush()
+    segmenter.finish()
     return segmenter.segments, segmenter.keyframes
 
 

@@ -19,7 +19,7 @@ consistency of frame t is the mean of ``A_t`` over the grid.
 
 Streaming: :class:`SpaceTimeStack` keeps a ring buffer of the last ``2δ + 1`` similarity maps and motions and
 returns frame t's accumulated map when frame ``t + δ`` arrives (its latency is δ), the rest at
-:meth:`SpaceTimeStack.flush`.
+:meth:`SpaceTimeStack.finish`.
 """
 from __future__ import annotations
 
@@ -200,7 +200,7 @@ class SpaceTimeStack:
             (:func:`accumulate`).
 
     :meth:`push` takes frame n's similarity map and the motion from frame n-1 to n (the identity for the first
-    frame) and returns ``(t, accumulated)`` for every frame t that became complete (``t = n - δ``); :meth:`flush`
+    frame) and returns ``(t, accumulated)`` for every frame t that became complete (``t = n - δ``); :meth:`finish`
     returns the remaining frames, integrated over the part of their window that exists.
 
     The buffer holds the frames of the next window to integrate, each with the map from the window's centre
@@ -252,7 +252,7 @@ class SpaceTimeStack:
             out.append(self._integrate(self._next))
         return out
 
-    def flush(self) -> list[tuple[int, np.ndarray]]:
+    def finish(self) -> list[tuple[int, np.ndarray]]:
         """Integrate the frames still waiting for their look-ahead."""
         out = []
         while self._next < self._count:
@@ -305,6 +305,6 @@ def integrate_stack(similarities: np.ndarray, motions: np.ndarray, size: Size, d
     for similarity, motion, ok in zip(similarities, motions, measured):
         for t, accumulated in stack.push(similarity, motion, ok):
             out[t] = accumulated
-    for t, accumulated in stack.flush():
+    for t, accumulated in stack.finish():
         out[t] = accumulated
     return out

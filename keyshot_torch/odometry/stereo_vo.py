@@ -43,6 +43,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..selectors.base import Selector
+from ..stream import drive
 from ..tracking.frontend import FrontEndConfig, StereoFrontEnd
 from ..types import Decision, FrameObservation, ImuSamples, StereoFrame, StereoRig, Trajectory
 from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdjustment,
@@ -167,6 +168,7 @@ class StereoOdometry:
         self.rng = np.random.default_rng(config.seed)
         self.selector.reset()
         self._t_ns: list[int] = []
+        self._finished = False
         self._row: dict[int, int] = {}  # frame index -> row of the per-frame lists
         self._anchor_of: list[int] = []  # anchor key-frame index of each frame
         self._relative: list[np.ndarray] = []  # T_anchor_body_frame of each frame
@@ -180,15 +182,12 @@ class StereoOdometry:
 
     # ------------------------------------------------------------------------------------------ the loop
 
-    def run(self, frames: Iterable[StereoFrame], progress=None) -> OdometryResult:
-        """Process every frame, flush the selector, return the result; ``progress`` is called once a frame."""
-        for frame in frames:
-            self.process(frame)
-            if progress is not None:
-                progress()
-        return self.finish()
+    def run(self, frames: Iterable[StereoFrame], progress: bool = False, total: int | None = None) -> OdometryResult:
+        """Every frame through the frame loop (:func:`~keyshot_torch.stream.drive`), then the result."""
+        drive(frames, self, each=_ignore, progress=progress, total=total, desc="odometry")
+        return self.result()
 
-    def process(self, frame: StereoFrame) -> FrameObservation:
+    def process(self, frame: StereoFrame) -> list[FrameObservation]:
         """One frame through the loop; returns the observation the selector saw (with the estimated pose)."""
         started = time.perf_counter()
         first = not self._t_ns
@@ -225,14 +224,21 @@ class StereoOdometry:
         decisions = self.selector.process(obs)
         self.seconds["selector"] += time.perf_counter() - started
         self._apply(decisions)
-        return obs
+        return [obs]
 
-    def finish(self) -> OdometryResult:
-        """Flush the selector (its last decisions still refine the key-frames) and collect every pose."""
-        started = time.perf_counter()
-        decisions = self.selector.flush()
-        self.seconds["selector"] += time.perf_counter() - started
-        self._apply(decisions)
+    def finish(self) -> list[FrameObservation]:
+        """End of the stream: the selector's last decisions still refine the key-frames (later calls do nothing)."""
+        if not self._finished:
+            self._finished = True
+            started = time.perf_counter()
+            decisions = self.selector.finish()
+            self.seconds["selector"] += time.perf_counter() - started
+            self._apply(decisions)
+        return []
+
+    def result(self) -> OdometryResult:
+        """Every frame's pose, the key-frames, failures and timings (finishes the stream first)."""
+        self.finish()
         poses = np.array([self._world_pose(i) for i in range(len(self._t_ns))]).reshape(-1, 4, 4)
         keyframes = [self._keyframes[i] for i in sorted(self._keyframes)]
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
@@ -339,7 +345,7 @@ class StereoOdometry:
         self.seconds["back_end"] += time.perf_counter() - started
 
     def _on_keyframe(self, decision: Decision) -> None:
-        k = decision.frame_index
+        k = decision.index
         known = self._keyframes.get(k)
         self._keyframes[k] = decision if known is None or known.reason == RECOVERY else known
         if k <= self._anchor.index:
@@ -384,3 +390,7 @@ def _concatenate(a: ImuSamples, b: ImuSamples) -> ImuSamples:
         return b
     return ImuSamples(np.concatenate([a.t_ns, b.t_ns]), np.concatenate([a.gyro_rad_s, b.gyro_rad_s]),
                       np.concatenate([a.accel_m_s2, b.accel_m_s2]))
+
+
+def _ignore(item, outputs) -> None:
+    """The observations a caller of :meth:`StereoOdometry.run` does not look at (the result holds the poses)."""

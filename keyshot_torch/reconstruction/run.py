@@ -10,13 +10,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from ..errors import InputError
 from ..geometry import so3_exp, so3_log
 from ..sources.calibration import StereoRectifier
 from ..sources.euroc import EurocSequence
 from ..sources.trajectory_io import read_trajectory
+from ..stream import drive
 from ..types import Trajectory
 from .config import ReconstructionConfig
 from .dense import compute_disparity, points_from_disparity
@@ -89,43 +89,63 @@ def open_stereo(sequence_path) -> EurocSequence:
     return sequence
 
 
+class KeyframeIntegration:
+    """A stage of the frame loop over key-frames: each ``((frame_index, t_ns), T_world_rect)`` read, rectified,
+    matched and merged into :attr:`voxel_map` (outputs none); :meth:`summary` after the stream."""
+
+    latency = 0
+
+    def __init__(self, seq: EurocSequence, rectifier: StereoRectifier, config: ReconstructionConfig):
+        self.seq, self.rectifier, self.config = seq, rectifier, config
+        self.voxel_map = VoxelMap(rectifier.rectified.left, config.voxel)
+        self.timings = dict.fromkeys(("read_rectify", "disparity", "points", "merge"), 0.0)
+        self.used: list[dict] = []
+        self.skipped: list[dict] = []
+        self.camera_xyz: list[np.ndarray] = []
+        self.number = 0
+
+    def _timed(self, step, function, *args):
+        clock = time.perf_counter()
+        result = function(*args)
+        self.timings[step] += time.perf_counter() - clock
+        return result
+
+    def process(self, keyframe: tuple[tuple[int, int], np.ndarray]) -> list:
+        (index, t_ns), pose = keyframe
+        seq, config, camera = self.seq, self.config, self.rectifier.rectified.left
+        partner = seq.stereo_partner(index)
+        if partner is None:
+            self.skipped.append({"frame_index": index, "t_ns": t_ns, "reason": "no right image"})
+        else:
+            left, right = self._timed("read_rectify", lambda: self.rectifier.rectify(
+                seq.image("cam0", index, gray=False), seq.image("cam1", partner, gray=False)))
+            disparity = self._timed("disparity", compute_disparity, left, right, config.dense)
+            points = self._timed("points", points_from_disparity, disparity, camera, self.rectifier.baseline_m,
+                                 left, config.dense)
+            stats = self._timed("merge", self.voxel_map.integrate, points, pose, self.number)
+            self.used.append({"frame_index": index, "t_ns": t_ns,
+                              "disparity_valid_fraction": float(np.isfinite(disparity).mean()), **stats.to_dict()})
+            self.camera_xyz.append(pose[:3, 3])
+        self.number += 1
+        return []
+
+    def finish(self) -> list:
+        return []
+
+    def summary(self) -> dict:
+        return {"voxel_map": self.voxel_map, "keyframes": self.used, "skipped": self.skipped,
+                "camera_xyz": np.array(self.camera_xyz).reshape(-1, 3), "timings_s": self.timings}
+
+
 def integrate_keyframes(seq: EurocSequence, rectifier: StereoRectifier, keyframes: list[tuple[int, int]],
                         T_world_rect: np.ndarray, config: ReconstructionConfig, progress: bool = True) -> dict:
-    """Dense points of every key-frame merged into one :class:`VoxelMap`.
+    """Dense points of every key-frame merged into one :class:`VoxelMap`, through the frame loop.
 
     Returns:
         ``voxel_map``, ``keyframes`` (per used key-frame: its frame, the share of pixels with a disparity
         and the :class:`IntegrationStats`), ``skipped`` (key-frames without a right image),
         ``camera_xyz`` ``(K, 3)`` and ``timings_s``.
     """
-    camera = rectifier.rectified.left
-    voxel_map = VoxelMap(camera, config.voxel)
-    timings = dict.fromkeys(("read_rectify", "disparity", "points", "merge"), 0.0)
-    used, skipped, camera_xyz = [], [], []
-
-    def timed(step, function, *args):
-        clock = time.perf_counter()
-        result = function(*args)
-        timings[step] += time.perf_counter() - clock
-        return result
-
-    bar = tqdm(total=len(keyframes), desc="reconstruct", unit="key-frame", disable=not progress)
-    for number, ((index, t_ns), pose) in enumerate(zip(keyframes, T_world_rect)):
-        partner = seq.stereo_partner(index)
-        if partner is None:
-            skipped.append({"frame_index": index, "t_ns": t_ns, "reason": "no right image"})
-        else:
-            left, right = timed("read_rectify", lambda: rectifier.rectify(
-                seq.image("cam0", index, gray=False), seq.image("cam1", partner, gray=False)))
-            disparity = timed("disparity", compute_disparity, left, right, config.dense)
-            points = timed("points", points_from_disparity, disparity, camera, rectifier.baseline_m, left,
-                           config.dense)
-            stats = timed("merge", voxel_map.integrate, points, pose, number)
-            used.append({"frame_index": index, "t_ns": t_ns,
-                         "disparity_valid_fraction": float(np.isfinite(disparity).mean()), **stats.to_dict()})
-            camera_xyz.append(pose[:3, 3])
-            bar.set_postfix(points=len(voxel_map))
-        bar.update(1)
-    bar.close()
-    return {"voxel_map": voxel_map, "keyframes": used, "skipped": skipped,
-            "camera_xyz": np.array(camera_xyz).reshape(-1, 3), "timings_s": timings}
+    integration = KeyframeIntegration(seq, rectifier, config)
+    drive(list(zip(keyframes, T_world_rect)), integration, progress=progress, desc="reconstruct", unit="key-frame")
+    return integration.summary()

@@ -1,8 +1,8 @@
-"""The selector interface: per-frame processing, a flush, a declared latency, one stats record per frame.
+"""The selector interface: per-frame processing, one end-of-stream verb (finish), a declared latency, one stats record per frame.
 
 Every key-frame selector (geometric, ORB-SLAM3, VINS-Mono, interval, ...) is one small class behind
 :class:`Selector`. The frame loop calls :meth:`Selector.process` once per :class:`FrameObservation` and
-:meth:`Selector.flush` at the end; together they return exactly one :class:`Decision` per frame, in frame order.
+:meth:`Selector.finish` at the end; together they return exactly one :class:`Decision` per frame, in frame order.
 A selector may hold a frame back for up to ``latency`` frames (the geometric selector's balance window does), so
 ``process`` returns zero or more decisions for the current or earlier frames.
 
@@ -21,6 +21,7 @@ from collections import deque
 from typing import ClassVar, Iterable, Sequence
 
 from ..errors import InputError
+from ..stream import StreamRun, drive
 from ..types import Decision, FrameObservation
 
 FIRST = "first"
@@ -46,7 +47,7 @@ class Selector(abc.ABC):
 
     Instance attributes:
         latency: a decision for frame t is emitted while processing frame ``t + latency`` at the latest
-            (or by :meth:`flush`).
+            (or by :meth:`finish`).
         last_stats: the stats record of the latest processed frame (empty before the first frame).
     """
 
@@ -62,7 +63,7 @@ class Selector(abc.ABC):
     def process(self, obs: FrameObservation) -> list[Decision]:
         """Take one frame; return the decisions that became final (current or earlier frames, in order)."""
 
-    def flush(self) -> list[Decision]:
+    def finish(self) -> list[Decision]:
         """Decide every frame still held back at the end of the sequence."""
         return []
 
@@ -110,14 +111,14 @@ class AnyOf(Selector):
         self._pending.append(obs.index)
         for child, decided in zip(self.children, self._decided):
             for d in child.process(obs):
-                decided[d.frame_index] = d
+                decided[d.index] = d
         self.last_stats = {f"{c.name}/{k}": v for c in self.children for k, v in c.last_stats.items()}
         return self._emit()
 
-    def flush(self) -> list[Decision]:
+    def finish(self) -> list[Decision]:
         for child, decided in zip(self.children, self._decided):
-            for d in child.flush():
-                decided[d.frame_index] = d
+            for d in child.finish():
+                decided[d.index] = d
         return self._emit()
 
     def _emit(self) -> list[Decision]:
@@ -130,13 +131,15 @@ class AnyOf(Selector):
         return out
 
 
-def run_selector(selector: Selector, observations: Iterable[FrameObservation]
-                 ) -> tuple[list[Decision], list[dict]]:
-    """Run ``selector`` over a sequence from its start (it is reset first).
+def drive_selector(selector: Selector, observations: Iterable[FrameObservation], *, progress: bool = False,
+                   total: int | None = None) -> tuple[list[Decision], list[dict], StreamRun]:
+    """Run ``selector`` over a sequence from its start (it is reset first) through the one frame loop
+    (:func:`~keyshot_torch.stream.drive`).
 
     Returns:
         decisions: one per frame, in frame order.
         stats: one record per frame (in input order), each with keys ``selector.stats_keys``.
+        run: the loop's counts and timings (``read_s`` is the front end's time, ``process_s`` the selector's).
 
     Raises:
         RuntimeError: when the selector breaks its contract (a frame decided twice, out of order, or never).
@@ -145,13 +148,23 @@ def run_selector(selector: Selector, observations: Iterable[FrameObservation]
     decisions: list[Decision] = []
     stats: list[dict] = []
     indices: list[int] = []
-    for obs in observations:
-        indices.append(obs.index)
-        decisions.extend(selector.process(obs))
-        stats.append(dict(selector.last_stats))
-    decisions.extend(selector.flush())
-    decided = [d.frame_index for d in decisions]
+
+    def take(obs: FrameObservation | None, out: list[Decision]) -> None:
+        decisions.extend(out)
+        if obs is not None:
+            indices.append(obs.index)
+            stats.append(dict(selector.last_stats))
+
+    run = drive(observations, selector, each=take, progress=progress, total=total, desc=f"select {selector.name}")
+    decided = [d.index for d in decisions]
     if decided != indices:
         raise RuntimeError(f"{type(selector).__name__}: decisions for frames {decided[:20]}... do not match "
                            f"the input frames {indices[:20]}... one to one and in order")
+    return decisions, stats, run
+
+
+def run_selector(selector: Selector, observations: Iterable[FrameObservation]
+                 ) -> tuple[list[Decision], list[dict]]:
+    """:func:`drive_selector` without the progress bar and timings: ``(decisions, stats)``."""
+    decisions, stats, _ = drive_selector(selector, observations)
     return decisions, stats

@@ -275,7 +275,7 @@ class GeometricSelector(Selector):
         self._record_stats(evaluation, imu_change, record.count == 0 and cfg.ind)
         return out
 
-    def flush(self) -> list[Decision]:
+    def finish(self) -> list[Decision]:
         out: list[Decision] = []
         while self._window:
             self._close_window(out)

@@ -3,7 +3,7 @@
 Each :class:`~keyshot_torch.types.FrameObservation` must carry its ``image``; the selector feeds it to a
 :class:`~keyshot_torch.keyshot.pipeline.KeyShotPipeline` and turns the pipeline's key-frames into
 decisions. The decision for a frame is emitted when the frame is ``latency`` frames old (the pipeline's
-latency), or by :meth:`KeyShotSelector.flush`, so the same input always gives the same decisions. Reasons:
+latency), or by :meth:`KeyShotSelector.finish`, so the same input always gives the same decisions. Reasons:
 ``keyshot`` when the frame is the key-shot of a segment that closed by then, ``keyframe`` for the other
 key-frames (consistency peaks and intermediate draws; a key-shot whose segment closes later is reported as
 ``keyframe`` too), and ``first`` for the first frame when the method did not pick it (the interface's first
@@ -33,9 +33,9 @@ class KeyShotSelector(Selector):
         self.reset()
 
     def reset(self) -> None:
-        from ..keyshot.pipeline import KeyShotPipeline
+        from ..keyshot.pipeline import pipeline_for
 
-        self._pipeline = KeyShotPipeline(self.config)
+        self._pipeline = pipeline_for(None, self.config)
         self.latency = self._pipeline.latency
         self._pending: deque[FrameObservation] = deque()
         self._emitted = 0  # stream positions decided so far
@@ -52,14 +52,14 @@ class KeyShotSelector(Selector):
         self._record(**self._pipeline.last_frame_stats)
         return self._emit(self._pipeline.frames - self.latency)
 
-    def flush(self) -> list[Decision]:
-        self._collect(self._pipeline.flush())
+    def finish(self) -> list[Decision]:
+        self._collect(self._pipeline.finish())
         return self._emit(self._pipeline.frames)
 
     def _collect(self, events) -> None:
         for event in events:
             if event.kind == "keyframe":
-                self._keyframes.add(event.frame)
+                self._keyframes.add(event.index)
             elif event.kind == "segment":
                 self._keyshots.add(event.segment.keyshot)
 

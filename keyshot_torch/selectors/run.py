@@ -5,16 +5,13 @@ EuRoC folder, with its ground-truth poses when it has them).
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from tqdm import tqdm
-
 from ..errors import InputError
 from ..types import Decision, FrameObservation
-from .base import Selector
+from .base import Selector, drive_selector
 
 FRONT_ENDS = ("oracle", "stereo")
 
@@ -63,24 +60,8 @@ def observations_for(path: str | Path, front_end: str, with_images: bool = False
 
 def run_selection(selector: Selector, observations: Iterator[FrameObservation], total: int | None = None,
                   progress: bool = True) -> SelectionResult:
-    """Drive ``selector`` over ``observations``, timing the front end and the selector separately."""
-    selector.reset()
-    decisions, stats = [], []
-    front_s = select_s = 0.0
-    bar = tqdm(total=total, desc=f"select {selector.name}", unit="frame", disable=not progress)
-    iterator = iter(observations)
-    while True:
-        started = time.perf_counter()
-        obs = next(iterator, None)
-        front_s += time.perf_counter() - started
-        if obs is None:
-            break
-        started = time.perf_counter()
-        decisions.extend(selector.process(obs))
-        select_s += time.perf_counter() - started
-        stats.append({"frame_index": obs.index, "t_ns": obs.t_ns, **selector.last_stats})
-        bar.update(1)
-    decisions.extend(selector.flush())
-    bar.close()
-    n = max(len(stats), 1)
-    return SelectionResult(decisions, stats, 1e3 * front_s / n, 1e3 * select_s / n)
+    """:func:`~keyshot_torch.selectors.base.drive_selector` with the front end and the selector timed apart; each
+    stats record starts with the frame's ``frame_index`` and ``t_ns``."""
+    decisions, stats, run = drive_selector(selector, observations, progress=progress, total=total)
+    stats = [{"frame_index": d.index, "t_ns": d.t_ns, **s} for d, s in zip(decisions, stats)]
+    return SelectionResult(decisions, stats, run.ms_per_item(run.read_s), run.ms_per_item(run.process_s))

@@ -29,6 +29,7 @@ import yaml
 from ..errors import FormatError, InputError
 from ..types import Camera, Frame, ImuSamples, StereoFrame, StereoRig, Trajectory
 from . import csvio
+from .images import check_every
 
 IMU_NOISE_KEYS = ("gyroscope_noise_density", "gyroscope_random_walk",
                   "accelerometer_noise_density", "accelerometer_random_walk")
@@ -312,7 +313,7 @@ class EurocSequence:
         return len(self.cam0_t_ns)
 
     def __iter__(self) -> Iterator[Frame]:
-        return self.frames(gray=self.gray)
+        return self.cam0_frames(gray=self.gray)
 
     @property
     def fps(self) -> float:
@@ -347,7 +348,15 @@ class EurocSequence:
         t_prev = int(self.cam0_t_ns[index - 1]) if index > 0 else int(self.imu.t_ns[0]) - 1
         return self.imu.between(t_prev, t)
 
-    def frames(self, start: int = 0, stop: int | None = None, gray: bool | None = None) -> Iterator[Frame]:
+    def frames(self, every: int = 1, gray_size: tuple[int, int] | None = None) -> Iterator[Frame]:
+        """Every cam0 frame with its IMU samples (the :class:`~keyshot_torch.sources.open.FrameSource` read); only
+        frames ``0, every, 2 * every, ...`` have their image read, the others come with ``image`` None.
+        ``gray_size`` is accepted for the protocol and ignored: the calibration belongs to the native size."""
+        every = check_every(every)
+        for i, t in enumerate(self.cam0_t_ns):
+            yield Frame(i, int(t), self.image("cam0", i) if i % every == 0 else None, self.imu_before(i))
+
+    def cam0_frames(self, start: int = 0, stop: int | None = None, gray: bool | None = None) -> Iterator[Frame]:
         """cam0 frames ``start <= index < stop`` with the IMU samples since the previous frame attached."""
         gray = self.gray if gray is None else gray
         for i in self._frame_range(start, stop):

@@ -129,8 +129,15 @@ class ImageFolderSource:
         return prepare_image(self._read_bgr(index), self.resize, self.gray)
 
     def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield Frame(i, int(self.t_ns[i]), self.image(i))
+        return self.frames()
+
+    def frames(self, every: int = 1, gray_size: tuple[int, int] | None = None) -> Iterator[Frame]:
+        """Every frame in order; only frames ``0, every, 2 * every, ...`` are read, the others come with ``image``
+        None. ``gray_size`` is accepted for the :class:`~keyshot_torch.sources.open.FrameSource` protocol and
+        ignored (a folder's images are read whole)."""
+        every = check_every(every)
+        for i, t in enumerate(self.t_ns.tolist()):
+            yield Frame(i, int(t), self.image(i) if i % every == 0 else None)
 
     def summary(self) -> dict:
         """Plain-type facts for ``keyshot info``."""

@@ -13,7 +13,7 @@ from .euroc import EurocSequence
 def write_keyframes_csv(path: str | Path, decisions) -> None:
     """``keyframes.csv`` (``t_ns,frame_index,reason``, one row per key-frame :class:`Decision`), atomically."""
     write_csv_atomic(Path(path), ["t_ns", "frame_index", "reason"],
-                      [[d.t_ns, d.frame_index, d.reason] for d in decisions])
+                      [[d.t_ns, d.index, d.reason] for d in decisions])
 
 
 def read_keyframes_csv(path: str | Path, sequence: EurocSequence) -> list[tuple[int, int]]:

@@ -14,13 +14,15 @@ from .video import VideoSource
 
 @runtime_checkable
 class FrameSource(Protocol):
-    """What every source offers: iteration over :class:`Frame` s in time order, ``fps``, ``resize``
-    (``(width, height)`` or None) and ``summary()``; ``len()`` is the frame count where known."""
+    """What every source offers: ``frames(every, gray_size)`` (every :class:`Frame` in time order, pixels only on
+    every ``every``-th; iterating the source is ``frames()``), ``fps`` (always known: measured from the stamps,
+    stated by the container, or given), and ``summary()``; ``len()`` is the frame count where known."""
 
     fps: float
-    resize: tuple[int, int] | None
 
     def __iter__(self) -> Iterator[Frame]: ...
+
+    def frames(self, every: int = 1, gray_size: tuple[int, int] | None = None) -> Iterator[Frame]: ...
 
     def summary(self) -> dict: ...
 
@@ -55,12 +57,7 @@ def thinned(source: Iterable[Frame], every: int = 1, gray_size: tuple[int, int] 
     A video's converted frames are gray at ``gray_size`` when it is given, with their full image on demand
     (:meth:`VideoSource.frames`); other sources ignore ``gray_size``.
     """
-    every = check_every(every)
-    if isinstance(source, VideoSource):
+    if isinstance(source, FrameSource):
         return source.frames(every, gray_size)
-    if isinstance(source, ImageFolderSource):
-        return (Frame(i, int(t), source.image(i) if i % every == 0 else None) for i, t in enumerate(source.t_ns))
-    if isinstance(source, EurocSequence):
-        return (Frame(i, int(t), source.image("cam0", i) if i % every == 0 else None, source.imu_before(i))
-                for i, t in enumerate(source.cam0_t_ns))
+    every = check_every(every)
     return (frame if i % every == 0 else replace(frame, image=None) for i, frame in enumerate(source))

@@ -47,7 +47,7 @@ def oracle_observations(sequence: SyntheticSequence, config: OracleConfig = Orac
     T_world_cam = _pose_at(sequence, euroc.cam0_t_ns[start:stop]) @ cam.T_body_cam
     landmarks = sequence.landmarks
     baseline = euroc.rig.baseline_m if euroc.rig is not None else 0.0
-    frames = euroc.frames(start, stop, gray=True) if config.with_images else None
+    frames = euroc.cam0_frames(start, stop, gray=True) if config.with_images else None
     for k, index in enumerate(range(start, stop)):
         seen = sequence.observations(index)
         uv = seen.uv + rng.normal(0.0, config.pixel_noise_px, seen.uv.shape) if config.pixel_noise_px else seen.uv

@@ -332,7 +332,7 @@ def test_bad_arguments(world, policies):
 
 
 def test_mono_front_end_tracks_wide_frames_at_the_width_limit():
-    from keyshot_torch.capture.session import MonoFrontEnd
+    from keyshot_torch.tracking.mono import MonoFrontEnd
     from keyshot_torch.types import Frame
 
     image = cv2.resize(np.random.default_rng(0).integers(0, 256, (50, 100), dtype=np.uint8), (1000, 500),

@@ -16,7 +16,7 @@ from keyshot_torch.synth.config import RenderConfig, SynthConfig
 from keyshot_torch.synth.generate import generate_world
 from keyshot_torch.synth.render import Renderer
 from keyshot_torch.synth.world import SyntheticSequence
-from keyshot_torch.tracking.features import FeatureConfig, FeatureTracker, cell_of, detect_features
+from keyshot_torch.tracking.corners import FeatureConfig, FeatureTracker, cell_of, detect_features
 from keyshot_torch.tracking.frontend import (
     FrontEndConfig,
     StereoFrontEnd,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import InputError, ShapeError
-from keyshot_torch.tracking.features import FeatureConfig, detect_features
+from keyshot_torch.tracking.corners import FeatureConfig, detect_features
 from keyshot_torch.tracking.normals import NormalConfig, estimate_normals
 from keyshot_torch.tracking.stereo import (StereoConfig, backproject, depth_from_disparity, match_stereo,
                                            normalize_contrast)

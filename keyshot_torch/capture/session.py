@@ -1,8 +1,8 @@
-"""A capture session: frames in one at a time, events out (DESIGN §2 and §9).
+"""A capture session: frames in one at a time, events out.
 
 :class:`CaptureSession` runs, per frame and in this order:
 
-1. the front end: the 2D tracker (:class:`MonoFrontEnd`, Shi-Tomasi corners tracked by Lucas-Kanade) for a
+1. the front end: the 2D tracker (:class:`~keyshot_torch.tracking.mono.MonoFrontEnd`, Shi-Tomasi corners tracked by Lucas-Kanade) for a
    monocular stream, or the stereo front end (:class:`~keyshot_torch.tracking.frontend.StereoFrontEnd`) when a
    :class:`~keyshot_torch.types.StereoRig` is given;
 2. a tracking check: ``tracked`` = the points of this frame also seen in the previous one; when it falls below
@@ -16,7 +16,7 @@
    closed segments with their key-shot, its revisits, and its key-frames (selector ``"keyshot"``; not emitted
    when the analytic selector is ``keyshot`` itself, whose decisions already report them).
 
-Events (:class:`CaptureEvent` subclasses, ``to_dict()`` gives ``{"type": ..., "frame": ..., "t_ns": ...}`` and
+Events (:class:`~keyshot_torch.capture.events.CaptureEvent` subclasses, ``to_dict()`` gives ``{"type": ..., "frame": ..., "t_ns": ...}`` and
 their own fields): ``session_start``, ``keyframe``, ``keyshot``, ``revisit``, ``tracking_lost``,
 ``tracking_regained``, ``disagreement``, ``session_end``. ``frame`` and ``t_ns`` name the frame the event is
 about (its source index and time), which for a late selector or the key-shot method is earlier than the frame
@@ -46,11 +46,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
 
-import cv2
 import numpy as np
 
 from ..errors import InputError
@@ -58,110 +55,26 @@ from ..keyshot.config import KeyShotConfig
 from ..selectors import make_selector
 from ..selectors.base import Selector
 from ..selectors.learned import LearnedConfig, LearnedSelector
-from ..tracking.features import FeatureConfig, FeatureTracker, check_gray
+from ..tracking.mono import MonoFrontEnd
 from ..types import Decision, Frame, FrameObservation, ImuSamples, StereoFrame, StereoRig
+from .events import (
+    END_REASONS,
+    CaptureEvent,
+    Disagreement,
+    KeyframeEvent,
+    KeyShotClosed,
+    Revisit,
+    SessionEnd,
+    SessionStart,
+    TrackingLost,
+    TrackingRegained,
+)
 
 LEARNED = "learned"
 KEYSHOT = "keyshot"
-MONO_MAX_WIDTH = 800
 COMPONENTS = ("front_end", "learned", "analytic", "keyshot", "total")
-END_REASONS = ("end_of_stream", "max_frames", "truncated", "source_error", "processing_error", "interrupted")
 NO_IMU_NOTE = ("no IMU samples: the policy's IMU features are 0, so it decides from the 2D tracks alone "
                "(it has no counterpart of its teacher's IMU trigger)")
-
-
-# ----------------------------------------------------------------------------------------------------- events
-
-@dataclass(frozen=True)
-class CaptureEvent:
-    """An event about frame ``frame`` (source index) at ``t_ns``."""
-
-    type: ClassVar[str] = "event"
-    frame: int
-    t_ns: int
-
-    def to_dict(self) -> dict:
-        return {"type": self.type, **dataclasses.asdict(self)}
-
-
-@dataclass(frozen=True)
-class SessionStart(CaptureEvent):
-    """The first frame arrived: what runs (``front_end`` "mono" or "stereo"), and whether the IMU is there."""
-
-    type: ClassVar[str] = "session_start"
-    front_end: str
-    analytic: str
-    policy: str
-    imu: bool
-    note: str
-
-
-@dataclass(frozen=True)
-class KeyframeEvent(CaptureEvent):
-    """``selector`` took the frame as a key-frame for ``reason``; ``probability`` is the policy's (learned only)."""
-
-    type: ClassVar[str] = "keyframe"
-    selector: str
-    reason: str
-    probability: float | None
-
-
-@dataclass(frozen=True)
-class KeyShotClosed(CaptureEvent):
-    """A consistent segment ``start_frame..end_frame`` (inclusive) closed; ``frame`` is its key-shot."""
-
-    type: ClassVar[str] = "keyshot"
-    start_frame: int
-    end_frame: int
-
-
-@dataclass(frozen=True)
-class Revisit(CaptureEvent):
-    """This view was recorded before, at ``matched_frame`` (scene-model ``similarity``)."""
-
-    type: ClassVar[str] = "revisit"
-    matched_frame: int
-    matched_t_ns: int
-    similarity: float
-
-
-@dataclass(frozen=True)
-class TrackingLost(CaptureEvent):
-    """Only ``tracked`` of the ``previous_points`` of the previous frame were tracked into this one."""
-
-    type: ClassVar[str] = "tracking_lost"
-    tracked: int
-    previous_points: int
-
-
-@dataclass(frozen=True)
-class TrackingRegained(CaptureEvent):
-    """``tracked`` points were tracked from the previous frame again, at least ``min_tracked``."""
-
-    type: ClassVar[str] = "tracking_regained"
-    tracked: int
-
-
-@dataclass(frozen=True)
-class Disagreement(CaptureEvent):
-    """Only ``fired`` (``"learned"`` or the analytic selector's name) took the frame, for ``reason``;
-    ``probability`` is the policy's for the frame."""
-
-    type: ClassVar[str] = "disagreement"
-    fired: str
-    reason: str
-    probability: float
-
-
-@dataclass(frozen=True)
-class SessionEnd(CaptureEvent):
-    """The session ended after ``frames`` frames, for ``reason`` (one of :data:`END_REASONS`); ``detail`` says
-    more (the error of a failing source)."""
-
-    type: ClassVar[str] = "session_end"
-    reason: str
-    detail: str
-    frames: int
 
 
 # -------------------------------------------------------------------------------------------- analytic choice
@@ -199,37 +112,6 @@ def analytic_params(name: str, *, stereo: bool, imu: bool, fps: float | None = N
 
 
 # ------------------------------------------------------------------------------------------------ front ends
-
-class MonoFrontEnd:
-    """The 2D front end of a monocular stream: corners tracked frame to frame with persistent ids.
-
-    Frames wider than ``max_width`` are shrunk to it (aspect kept, area interpolation) before tracking, so a
-    1080p video is tracked at about EuRoC's size: the cost stays bounded, the policy's features do not change
-    (their pixel terms are divided by the image diagonal) and pixel thresholds such as VINS's 10 px at focal 460
-    keep their EuRoC meaning. Observations carry ids, pixels of the tracked image (``image_size`` is its size)
-    and the frame's IMU; no depth, 3D map or pose (``T_world_cam`` is passed through when given).
-    ``keep_image`` attaches the tracked gray image (for selectors that read it).
-    """
-
-    def __init__(self, config: FeatureConfig = FeatureConfig(), keep_image: bool = False,
-                 max_width: int | None = MONO_MAX_WIDTH):
-        if max_width is not None and max_width < 16:
-            raise InputError(f"MonoFrontEnd max_width: expected None or at least 16 pixels, got {max_width}")
-        self.tracker = FeatureTracker(config)
-        self.keep_image = keep_image
-        self.max_width = max_width
-
-    def process(self, frame: Frame, T_world_cam: np.ndarray | None = None) -> FrameObservation:
-        gray = check_gray(frame.image, f"frame {frame.index}")
-        height, width = gray.shape
-        if self.max_width is not None and width > self.max_width:
-            size = (self.max_width, max(1, round(height * self.max_width / width)))
-            gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
-        ids, uv = self.tracker.track(gray)
-        return FrameObservation(index=frame.index, t_ns=int(frame.t_ns), image_size=(gray.shape[1], gray.shape[0]),
-                                point_ids=ids.copy(), uv=uv.astype(float), T_world_cam=T_world_cam, imu=frame.imu,
-                                image=gray if self.keep_image else None)
-
 
 def _stereo_front_end(rig: StereoRig, keep_image: bool):
     from ..tracking.frontend import FrontEndConfig, StereoFrontEnd

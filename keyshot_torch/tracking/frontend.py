@@ -33,7 +33,7 @@ from ..geometry import so3_exp, so3_log
 from ..sources.calibration import StereoRectifier
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..types import FrameObservation, StereoFrame, StereoRig
-from .features import FeatureConfig, FeatureTracker, check_gray
+from .corners import FeatureConfig, FeatureTracker, check_gray
 from .mappoints import MapPoints
 from .normals import NormalConfig, estimate_normals
 from .stereo import StereoConfig, backproject, depth_from_disparity, match_stereo

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import InputError, ShapeError
 from ..types import Camera
-from .features import LKConfig, inside, track_lk
+from .corners import LKConfig, inside, track_lk
 
 
 @dataclass(frozen=True)

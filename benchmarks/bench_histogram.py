@@ -1,4 +1,4 @@
-"""Time the per-cell histograms of one 512x384 frame pair, 32x24 cells, 16 bins (DESIGN §5, §10).
+"""Time the per-cell histograms of one 512x384 frame pair, 32x24 cells, 16 bins.
 
 (a) kornia.enhance.histogram (Gaussian kernel, bandwidth = one bin width) on the image unfolded into cells;
 (b) keyshot_torch's differentiable soft histogram, forward and forward + backward;

@@ -1,1 +1,1 @@
-"""The key-shot method's appearance front end (DESIGN §5): motion, warp, grid histograms."""
+"""The key-shot method's appearance front end (docs/architecture.md): motion, warp, grid histograms."""

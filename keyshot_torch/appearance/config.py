@@ -1,4 +1,4 @@
-"""Configuration of the key-shot method's appearance front end (DESIGN §5, steps 1-2).
+"""Configuration of the key-shot method's appearance front end (key-shot method, steps 1-2).
 
 Defaults are the method's published values where it has them (working size, grid, bins, 4-DOF motion);
 the feature-tracking details are ours. Defaults live here and nowhere else.

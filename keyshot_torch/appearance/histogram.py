@@ -1,4 +1,4 @@
-"""Grid gray-value histograms and their intersection (DESIGN §5, step 2).
+"""Grid gray-value histograms and their intersection (key-shot method, step 2).
 
 The image is divided into ``columns x rows`` cells; every cell gets a ``bins``-bin gray-value histogram
 normalised to sum 1, and the similarity of two cells is the histogram intersection

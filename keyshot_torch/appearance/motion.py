@@ -1,4 +1,4 @@
-"""Frame-to-frame image motion for the key-shot method (DESIGN §5, step 1).
+"""Frame-to-frame image motion for the key-shot method (key-shot method, step 1).
 
 Corners are found on a low-resolution copy of the previous frame (Shi-Tomasi), tracked into the current
 frame by pyramidal Lucas-Kanade, kept when tracking back returns them to where they started, and a robust

@@ -1,4 +1,4 @@
-"""Warp the previous frame onto the current one by the frame-to-frame motion (DESIGN §5, step 2).
+"""Warp the previous frame onto the current one by the frame-to-frame motion (key-shot method, step 2).
 
 Matrices are ``(B, 2, 3)`` in pixel coordinates and map previous-frame pixels to current-frame pixels (the
 ``matrix`` of :class:`keyshot_torch.appearance.motion.MotionEstimate`). Everything here is differentiable

@@ -2,9 +2,10 @@
 
 :class:`CaptureSession` runs, per frame and in this order:
 
-1. the front end: the 2D tracker (:class:`~keyshot_torch.tracking.mono.MonoFrontEnd`, Shi-Tomasi corners tracked by Lucas-Kanade) for a
-   monocular stream, or the stereo front end (:class:`~keyshot_torch.tracking.frontend.StereoFrontEnd`) when a
-   :class:`~keyshot_torch.types.StereoRig` is given;
+1. the front end: the 2D tracker (:class:`~keyshot_torch.tracking.mono.MonoFrontEnd`, Shi-Tomasi corners
+   tracked by Lucas-Kanade) for a monocular stream, or the stereo front end
+   (:class:`~keyshot_torch.tracking.frontend.StereoFrontEnd`) when a :class:`~keyshot_torch.types.StereoRig` is
+   given;
 2. a tracking check: ``tracked`` = the points of this frame also seen in the previous one; when it falls below
    ``min_tracked`` a ``tracking_lost`` event is emitted (once), and ``tracking_regained`` when it is back;
 3. the learned policy, through :class:`~keyshot_torch.selectors.learned.LearnedSelector` (latency 0, onnxruntime
@@ -16,8 +17,8 @@
    closed segments with their key-shot, its revisits, and its key-frames (selector ``"keyshot"``; not emitted
    when the analytic selector is ``keyshot`` itself, whose decisions already report them).
 
-Events (:class:`~keyshot_torch.capture.events.CaptureEvent` subclasses, ``to_dict()`` gives ``{"type": ..., "frame": ..., "t_ns": ...}`` and
-their own fields): ``session_start``, ``keyframe``, ``keyshot``, ``revisit``, ``tracking_lost``,
+Events (:class:`~keyshot_torch.capture.events.CaptureEvent` subclasses, ``to_dict()`` gives
+``{"type": ..., "frame": ..., "t_ns": ...}`` and their own fields): ``session_start``, ``keyframe``, ``keyshot``, ``revisit``, ``tracking_lost``,
 ``tracking_regained``, ``disagreement``, ``session_end``. ``frame`` and ``t_ns`` name the frame the event is
 about (its source index and time), which for a late selector or the key-shot method is earlier than the frame
 being processed. :meth:`CaptureSession.finish` flushes what is held back and ends with ``session_end`` (its

@@ -1,4 +1,4 @@
-"""Configuration of the key-shot method's stack, segments, scene models and pipeline (DESIGN §5, steps 3-5).
+"""Configuration of the key-shot method's stack, segments, scene models and pipeline (key-shot method, steps 3-5).
 
 Durations are given in seconds and turned into frames at the analysed rate (the source's rate over
 :meth:`KeyShotConfig.analysis_stride`) by :meth:`KeyShotConfig.frames` (``round(seconds * fps)``), so the method

@@ -1,4 +1,4 @@
-"""The key-shot method as one streaming pipeline (DESIGN §5): frames in, events out, a result at the end.
+"""The key-shot method as one streaming pipeline (docs/architecture.md): frames in, events out, a result at the end.
 
 Per analysed frame (see the choice on the 10 fps working rate below): convert to gray and resize to the working
 size; estimate the motion from the previous analysed frame

@@ -1,4 +1,4 @@
-"""Scene models, key models and revisits / loop closures (DESIGN §5, step 5).
+"""Scene models, key models and revisits / loop closures (key-shot method, step 5).
 
 Every frame gives ``D_t``: a grid (6 x 6 by default) of gray-value histograms (16 bins, each cell normalised
 to sum 1) of the whole, unwarped frame. The scene model is its exponential moving average, bin by bin,

@@ -1,4 +1,4 @@
-"""Consistency -> segments, key-shots and key-frames; the key-frame x frame similarity matrix (DESIGN §5, step 4).
+"""Consistency -> segments, key-shots and key-frames; the key-frame x frame similarity matrix (key-shot method, step 4).
 
 The input is the per-frame consistency ``c`` (the mean accumulated similarity of the space-time stack), one
 value at a time. Everything is decided with a bounded look-ahead, in frame order:

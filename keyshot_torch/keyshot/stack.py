@@ -1,4 +1,4 @@
-"""The space-time (xyt) stack of per-cell similarities and its Gaussian integration (DESIGN §5, step 3).
+"""The space-time (xyt) stack of per-cell similarities and its Gaussian integration (key-shot method, step 3).
 
 Frame ``t`` contributes the ``rows x columns`` map ``S_t`` of cell similarities between frame t and the
 previous frame warped onto it. A grid position is carried along with the estimated frame-to-frame motion, so

@@ -1,4 +1,4 @@
-"""The key-shot method's key-frames as a selector (DESIGN §5; appearance only, monocular).
+"""The key-shot method's key-frames as a selector (appearance only, monocular).
 
 Each :class:`~keyshot_torch.types.FrameObservation` must carry its ``image``; the selector feeds it to a
 :class:`~keyshot_torch.keyshot.pipeline.KeyShotPipeline` and turns the pipeline's key-frames into

@@ -1,4 +1,4 @@
-"""Configuration of the synthetic world (DESIGN §7). Defaults live here and nowhere else."""
+"""Configuration of the synthetic world. Defaults live here and nowhere else."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,4 +1,4 @@
-"""A scripted hand-held investigation of the items in a room, with per-frame labels (DESIGN §7).
+"""A scripted hand-held investigation of the items in a room, with per-frame labels.
 
 The camera is the body (``T_body_cam = I``; x right, y down, z = viewing direction). A script is a list of
 steps ``"kind:item:seconds"``:

@@ -1,4 +1,4 @@
-"""IMU samples derived from a continuous trajectory, and a strapdown integrator to check them (DESIGN §7).
+"""IMU samples derived from a continuous trajectory, and a strapdown integrator to check them.
 
 The IMU measures, in its own frame, the angular rate and the specific force ``R_world_imu^T (a_world - g)``
 (EuRoC convention: standing still reads ``+9.81`` up). Noise follows the usual continuous-time model of

@@ -1,4 +1,4 @@
-"""A smooth continuous-time trajectory and the playback of real EuRoC ground truth (DESIGN §7).
+"""A smooth continuous-time trajectory and the playback of real EuRoC ground truth.
 
 :class:`ContinuousTrajectory` is a uniform cumulative cubic B-spline: positions on R^3 and orientations on
 SO(3) (``R(t) = C_i exp(b1 d_i) exp(b2 d_(i+1)) exp(b3 d_(i+2))`` with ``d_k = log(C_k^T C_(k+1))``). Both are C2,

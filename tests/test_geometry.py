@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import ShapeError
-from keyshot_torch.geometry import look_at, quat_wxyz_from_matrix, quat_wxyz_to_matrix, so3_exp, so3_log
+from keyshot_torch.geometry import (look_at, quat_wxyz_from_matrix, quat_wxyz_to_matrix, so3_exp, so3_log,
+                                    so3_log_batch)
 from keyshot_torch.types import ImuSamples, Trajectory
 
 
@@ -30,6 +31,19 @@ def test_so3_log_inverts_exp():
         assert np.allclose(so3_exp(so3_log(R)), R, atol=1e-9)
     v = np.array([0.0, np.pi - 1e-4, 0.0])
     assert np.allclose(so3_exp(so3_log(so3_exp(v))), so3_exp(v), atol=1e-6)
+
+
+def test_so3_log_batch_measures_angles_to_rounding_from_0_to_pi():
+    """Rotation errors in tests are measured with ``|so3_log_batch|`` (atan2 of the antisymmetric and the trace
+    part): exact to ~1e-15 rad at every angle. ``so3_log`` takes its angle from ``arccos`` of the trace, which
+    loses digits near pi (3.6e-8 rad at pi - 1e-9), and ``arccos((trace - 1) / 2)`` itself turns one rounding of
+    the trace near 0 into 1e-8 rad."""
+    axis = np.array([1.0, 2.0, 2.0]) / 3.0
+    angles = np.array([1e-12, 1e-9, 1e-6, 1e-3, 0.5, 2.0, 3.0, np.pi - 1e-4, np.pi - 1e-7, np.pi - 1e-9])
+    measured = np.array([np.linalg.norm(so3_log_batch(so3_exp(a * axis))) for a in angles])
+    np.testing.assert_allclose(measured, angles, rtol=0, atol=1e-13)
+    off_by_one_rounding = so3_exp(np.array([4e-16, 0.0, 0.0]))
+    assert np.linalg.norm(so3_log_batch(off_by_one_rounding)) < 1e-14
 
 
 def test_look_at_points_z_at_target():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import InputError, ShapeError
-from keyshot_torch.geometry import so3_exp
+from keyshot_torch.geometry import so3_exp, so3_log_batch
 from keyshot_torch.odometry.backend import gravity_aligned_rotation
 from keyshot_torch.odometry.motion import essential_inliers, pnp_pose, rigid_motion_ransac, rigid_transform
 
@@ -15,7 +15,16 @@ T_TRUE = np.array([0.3, -0.1, 0.25])
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
+    """The angle of ``Ra^T Rb``: the norm of its log, exact to ~1e-15 rad at any angle.
+
+    Not ``arccos((trace - 1) / 2)``: near 0 that turns a rounding of 1e-16 in the trace into 1e-8 rad.
+    """
+    return float(np.degrees(np.linalg.norm(so3_log_batch(Ra.T @ Rb))))
+
+
+def _vector_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle between two vectors from ``atan2(|a x b|, a . b)``, exact near 0 (arccos of the dot is not)."""
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b))))
 
 
 def _scene(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -33,7 +42,7 @@ def test_rigid_transform_is_exact_without_noise_and_always_a_rotation():
     rng = np.random.default_rng(1)
     source = _scene(rng, 20)
     R, t = rigid_transform(source, source @ R_TRUE.T + T_TRUE)
-    assert _angle_deg(R, R_TRUE) < 1e-6 and np.allclose(t, T_TRUE, atol=1e-9)
+    assert _angle_deg(R, R_TRUE) < 1e-9 and np.allclose(t, T_TRUE, atol=1e-9)
     # A mirrored target is not reachable by a rotation: the fit stays a proper rotation.
     R, _ = rigid_transform(source, source * np.array([-1.0, 1.0, 1.0]))
     assert np.isclose(np.linalg.det(R), 1.0)
@@ -107,9 +116,8 @@ def test_gravity_alignment_puts_the_measured_up_on_world_z():
     accel_imu = np.tile(R_body_imu.T @ up_body, (20, 1)) + np.random.default_rng(6).normal(0, 0.01, (20, 3))
     R = gravity_aligned_rotation(accel_imu, R_body_imu)
     assert np.isclose(np.linalg.det(R), 1.0)
-    tilt = np.degrees(np.arccos((R @ up_body / np.linalg.norm(up_body))[2]))
-    assert tilt < 0.2
+    assert _vector_angle_deg(R @ up_body, np.array([0.0, 0.0, 1.0])) < 0.2
     # Roll and pitch match the true rotation's (yaw is free): the true and estimated z axes agree.
-    assert np.degrees(np.arccos(np.clip(R[2] @ R_world_body[2], -1, 1))) < 0.2
+    assert _vector_angle_deg(R[2], R_world_body[2]) < 0.2
     with pytest.raises(InputError):
         gravity_aligned_rotation(np.zeros((0, 3)))

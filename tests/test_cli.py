@@ -145,3 +145,20 @@ def test_ate_without_overlap_is_one_line(capsys, tmp_path):
     b.write_text("".join(f"{t + 100}.0 {t} 0 0 0 0 0 1\n" for t in range(10)))
     code, _, err = run(capsys, "ate", a, b)
     assert_one_line_error(code, err, "overlap")
+
+
+@pytest.mark.parametrize("command", ["ate", "reconstruct"])
+def test_tum_file_with_nanosecond_stamps_is_a_one_line_error(capsys, tmp_path, command):
+    # EuRoC-style 19-digit stamps where TUM's seconds belong: once an OverflowError traceback.
+    stamps = (1403715273262142976, 1403715273312143104, 1403715273362142976)
+    poses = tmp_path / "ns.tum"
+    poses.write_text("# timestamp tx ty tz qx qy qz qw\n" +
+                     "".join(f"{t} {k} 0 0 0 0 0 1\n" for k, t in enumerate(stamps)))
+    if command == "ate":
+        code, _, err = run(capsys, "ate", poses, poses)
+    else:
+        code, _, err = run(capsys, "reconstruct", shared_path(*EUROC), "--out", tmp_path / "rec",
+                           "--poses", poses, "--quiet")
+        assert not (tmp_path / "rec").exists()
+    assert_one_line_error(code, err, f"keyshot {command}: error: {poses}:2: timestamp",
+                          "look like nanoseconds", "1403715273.262142976")

@@ -135,6 +135,12 @@ def test_real_euroc_csv_and_folder():
     ("1.0 0 0 0 0 0 0 1\n\n0.5 0 0 0 0 0 0 1\n", 3, "earlier than the previous"),
     ("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 2\n", 2, "unit quaternion"),
     ("1.0 0 0 0 0 0 0 1\nabc 0 0 0 0 0 0 1\n", 2, "expected a time in seconds"),
+    # Times beyond int64 nanoseconds: once an OverflowError (or decimal.Overflow) instead of a FormatError.
+    ("1.0 0 0 0 0 0 0 1\n1403715273262142976 0 0 0 0 0 0 1\n", 2, "look like nanoseconds.*1403715273.262142976"),
+    ("1403715273262142 0 0 0 0 0 0 1\n", 1, "look like microseconds.*1403715273.262142"),
+    ("9223372036.854775808 0 0 0 0 0 0 1\n", 1, "beyond the year 2262; expected a time in seconds"),
+    ("-1e400 0 0 0 0 0 0 1\n", 1, "beyond the year 2262"),
+    ("1e999999999 0 0 0 0 0 0 1\n", 1, "beyond the year 2262"),
 ])
 def test_tum_errors_name_file_and_line(tmp_path, text, line, match):
     path = tmp_path / "bad.txt"

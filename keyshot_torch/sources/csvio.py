@@ -71,15 +71,38 @@ def to_float(path: Path, line: int, text: str, field: str) -> float:
     return value
 
 
+# The largest time in seconds whose nanoseconds fit int64 (the year 2262).
+_LARGEST_SECONDS = Decimal(2**63 - 1).scaleb(-9)
+
+
 def seconds_to_ns(path: Path, line: int, text: str, field: str = "timestamp") -> int:
-    """A time in seconds written as decimal text, converted exactly (no float rounding) to int ns."""
+    """A time in seconds written as decimal text, converted exactly (no float rounding) to int ns.
+
+    A time beyond int64 nanoseconds (``|t| > 9223372036.85 s``, the year 2262) raises FormatError; the message
+    says when it looks like nanoseconds or microseconds written where seconds belong (EuRoC-style stamps in a
+    TUM file).
+    """
     try:
         value = Decimal(text)
     except InvalidOperation:
         raise FormatError(path, f"{field}: expected a time in seconds, got {text!r}", line) from None
     if not value.is_finite():
         raise FormatError(path, f"{field}: expected a finite time, got {text!r}", line)
+    if value.copy_abs() > _LARGEST_SECONDS:  # copy_abs: exact, where abs() overflows on 1e999999999
+        raise FormatError(path, f"{field}: {text} s is beyond the year 2262; {_unit_hint(value)}", line)
     return int((value * 1_000_000_000).to_integral_value())
+
+
+def _unit_hint(seconds: Decimal) -> str:
+    size = seconds.copy_abs()
+    if 10**17 <= size < 2**63 and seconds == seconds.to_integral_value():
+        unit, shift = "nanoseconds (EuRoC style)", -9
+    elif 10**14 <= size < 10**17 and seconds == seconds.to_integral_value():
+        unit, shift = "microseconds", -6
+    else:
+        return "expected a time in seconds"
+    return (f"the stamps look like {unit}, but these times are seconds (as {seconds.scaleb(shift)}): "
+            "convert the file's stamps to seconds")
 
 
 def ns_to_seconds_text(t_ns: int) -> str:

@@ -142,20 +142,29 @@ class StereoFrame:
 class Trajectory:
     """Timestamped poses ``T_world_x`` of some frame x (body or camera).
 
+    Attributes:
+        t_s: optional float seconds of the rows as evo reads them from the file they came from (the float of
+            a TUM time's text; ``float(ns) / 1e9`` for a EuRoC csv), which trajectory association compares
+            so that ties break as in evo; None means ``t_ns / 1e9`` correctly rounded.
+
     Shape:
-        t_ns: ``(N,)`` int64, strictly increasing; positions_xyz: ``(N, 3)``;
-        orientations_quat_wxyz: ``(N, 4)`` unit quaternions.
+        t_ns: ``(N,)`` int64, strictly increasing, except in a trajectory read in file order for evaluation
+        (``read_trajectory(order="file")``: repeated and unsorted times, as evo keeps them);
+        positions_xyz: ``(N, 3)``; orientations_quat_wxyz: ``(N, 4)`` unit quaternions; t_s: ``(N,)`` float64.
     """
 
     t_ns: np.ndarray
     positions_xyz: np.ndarray
     orientations_quat_wxyz: np.ndarray
+    t_s: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.t_ns)
         _check_array("Trajectory.t_ns", self.t_ns, (n,), np.int64)
         _check_array("Trajectory.positions_xyz", self.positions_xyz, (n, 3))
         _check_array("Trajectory.orientations_quat_wxyz", self.orientations_quat_wxyz, (n, 4))
+        if self.t_s is not None:
+            _check_array("Trajectory.t_s", self.t_s, (n,), np.float64)
 
     def __len__(self) -> int:
         return len(self.t_ns)

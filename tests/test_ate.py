@@ -156,7 +156,9 @@ def test_error_stats_are_evo_statistics_and_to_dict_has_exactly_the_scalar_keys(
     assert (stats.rmse, stats.mean, stats.median, stats.min, stats.max, stats.count) == \
         (pytest.approx(np.sqrt(12.5)), 3.0, 2.5, 1.0, 6.0, 4)
     assert stats.std == pytest.approx(np.sqrt(3.5))  # population std: mean of squared deviations 14/4
-    assert list(stats.to_dict()) == ["rmse", "mean", "median", "std", "min", "max", "count", "scale", "alignment"]
+    assert stats.sse == 50.0
+    assert list(stats.to_dict()) == ["rmse", "mean", "median", "std", "min", "max", "sse", "count", "scale",
+                                     "alignment"]
 
 
 def test_ate_by_index_and_kitti_files_match_by_index(tmp_path):

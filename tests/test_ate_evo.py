@@ -19,7 +19,7 @@ from evo.tools import file_interface  # noqa: E402
 
 FR2 = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "tum_fr2_desk"
 needs_fr2 = pytest.mark.skipif(not FR2.exists(), reason=f"shared data absent: {FR2} (see SOURCES.md)")
-STATS = ("rmse", "mean", "median", "std", "min", "max")
+STATS = ("rmse", "mean", "median", "std", "min", "max", "sse")
 
 
 @pytest.fixture(scope="module")

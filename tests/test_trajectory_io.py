@@ -158,6 +158,28 @@ def test_tum_duplicate_time_keeps_first(tmp_path):
     assert traj.positions_xyz[:, 0].tolist() == [1.0, 3.0]
 
 
+def test_file_order_keeps_every_row_as_evo_reads_them(tmp_path):
+    tum = tmp_path / "rows.txt"
+    tum.write_text("2.0 1 0 0 0 0 0 1\n1.0 2 0 0 0 0 0 1\n1.0 3 0 0 0 0 0 1\n1.0000000004 4 0 0 0 0 0 1\n")
+    traj = read_trajectory(tum, order="file")
+    assert traj.positions_xyz[:, 0].tolist() == [1.0, 2.0, 3.0, 4.0]  # repeated and decreasing times kept
+    assert traj.t_ns.tolist() == [2_000_000_000, 1_000_000_000, 1_000_000_000, 1_000_000_000]
+    assert traj.t_s.tolist() == [2.0, 1.0, 1.0, 1.0000000004]  # the text's float, as evo's reader
+    with pytest.raises(FormatError, match="earlier than the previous") as info:
+        read_trajectory(tum)
+    assert info.value.line == 2
+    csv = tmp_path / "rows.csv"
+    csv.write_text("1403715273262142976,0,0,0,1,0,0,0\n1403715273262142976,1,0,0,1,0,0,0\n"
+                   "1403715273257142784,2,0,0,1,0,0,0\n")
+    traj = read_trajectory(csv, order="file")
+    assert traj.positions_xyz[:, 0].tolist() == [0.0, 1.0, 2.0]
+    assert traj.t_s.tolist() == [float(t) / 1e9 for t in traj.t_ns.tolist()]  # evo: float(ns) / 1e9
+    with pytest.raises(FormatError, match="earlier than the previous"):
+        read_trajectory(csv)
+    with pytest.raises(InputError, match="order='sorted'"):
+        read_trajectory(csv, order="sorted")
+
+
 def test_other_format_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
         read_trajectory(tmp_path / "none.txt")

@@ -11,11 +11,13 @@ def ate_command(ref_path: str | Path, est_path: str | Path, align: str = "se3", 
                 plot: str | Path | None = None) -> dict:
     """ATE statistics of ``est_path`` against ``ref_path`` (TUM, EuRoC csv or KITTI, guessed per file).
 
+    Both files are read as evo reads them: every row in file order, repeated and unsorted times included.
+
     Returns:
-        the ``--json`` object: ``rmse, mean, median, std, min, max, count, scale`` and ``alignment``.
+        the ``--json`` object: ``rmse, mean, median, std, min, max, sse, count, scale`` and ``alignment``.
     """
-    ref = read_trajectory(ref_path)
-    est = read_trajectory(est_path)
+    ref = read_trajectory(ref_path, order="file")
+    est = read_trajectory(est_path, order="file")
     stats = ate(ref, est, align=align, max_diff_s=max_diff_s)
     if plot is not None:
         from ..evaluation.plots import plot_trajectories

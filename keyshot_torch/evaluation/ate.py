@@ -6,8 +6,9 @@ The definitions follow evo 1.38 (``evo_ape`` / ``evo_rpe``), so numbers agree wi
   of the trajectory with *fewer* poses (the estimate when both have as many) takes the nearest-in-time pose of
   the other, ties going to the earlier one, and is kept when the time difference is at most ``max_diff_s``.
   The match is not one-to-one: two short-side poses may share a long-side pose. ``offset_s`` is added to the
-  estimate's times. (evo keeps both rows of a duplicated time, our readers the first; on fr2/desk no
-  associated pose is affected.) KITTI poses have no times: see :func:`ate_by_index`.
+  estimate's times. Repeated and unsorted times count and match as in evo (which keeps every row of a file):
+  read files with ``read_trajectory(order="file")``, as ``keyshot ate`` does, to score what evo scores.
+  KITTI poses have no times: see :func:`ate_by_index`.
 * **Alignment** of the estimate onto the reference from the associated positions, like
   ``evo_ape --align [--correct_scale]``: ``p' = s R p + t``, orientations ``R q``. ``"se3"`` and ``"sim3"``
   use Umeyama (1991); ``"posyaw"`` is the 4-DOF alignment (yaw about gravity z + translation) of
@@ -17,7 +18,7 @@ The definitions follow evo 1.38 (``evo_ape`` / ``evo_rpe``), so numbers agree wi
   (i, j) of associated poses, ``E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j)`` (Q reference, P estimate) and the error is
   ``||trans(E)||``.
 * **Statistics** (:class:`ErrorStats`) as evo's: RMSE, mean, median, population std (numpy's default),
-  min, max.
+  min, max, SSE (sum of squared errors).
 
 All functions are pure: inputs are never modified.
 """
@@ -36,6 +37,8 @@ ALIGNMENTS = ("none", "se3", "sim3", "posyaw")
 _MIN_POSES = {"none": 1, "se3": 3, "sim3": 3, "posyaw": 2}
 # A covariance singular value this small relative to the largest means the positions are collinear.
 _DEGENERATE_RATIO = 1e-12
+# Elements of the time-difference matrix per block of evo's linear search (unsorted times): 32 MB.
+_LINEAR_SEARCH_BLOCK = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,8 @@ class ErrorStats:
     """Statistics of a set of translation errors (metres), with the alignment that preceded them.
 
     Attributes:
-        rmse, mean, median, std, min, max: of ``errors``; ``std`` is the population std (as evo).
+        rmse, mean, median, std, min, max, sse: of ``errors``; ``std`` is the population std and ``sse``
+            the sum of squared errors (as evo).
         count: number of errors.
         scale: the alignment's scale factor applied to the estimate (1.0 unless ``alignment`` is ``"sim3"``).
         alignment: one of ``"none"``, ``"se3"``, ``"sim3"``, ``"posyaw"``.
@@ -60,6 +64,7 @@ class ErrorStats:
     std: float
     min: float
     max: float
+    sse: float
     count: int
     scale: float
     alignment: str
@@ -72,12 +77,13 @@ class ErrorStats:
         return ErrorStats(
             rmse=float(np.sqrt(np.mean(errors**2))), mean=float(np.mean(errors)),
             median=float(np.median(errors)), std=float(np.std(errors)), min=float(np.min(errors)),
-            max=float(np.max(errors)), count=int(len(errors)), scale=float(scale), alignment=alignment,
+            max=float(np.max(errors)), sse=float(np.sum(errors**2)), count=int(len(errors)), scale=float(scale),
+            alignment=alignment,
             errors=errors, t_ns=np.asarray(t_ns, dtype=np.int64))
 
     def to_dict(self) -> dict:
-        """The scalar fields: ``rmse, mean, median, std, min, max, count, scale, alignment``."""
-        keys = ("rmse", "mean", "median", "std", "min", "max", "count", "scale", "alignment")
+        """The scalar fields: ``rmse, mean, median, std, min, max, sse, count, scale, alignment``."""
+        keys = ("rmse", "mean", "median", "std", "min", "max", "sse", "count", "scale", "alignment")
         return {key: getattr(self, key) for key in keys}
 
 
@@ -87,17 +93,21 @@ def associate(ref: Trajectory, est: Trajectory, max_diff_s: float = 0.01,
               offset_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Match poses of ``ref`` and ``est`` by time, as evo's ``associate_trajectories`` (see module doc).
 
-    Times are compared as the float64 seconds evo reads from a TUM file (``t_ns / 1e9`` correctly rounded)
-    with evo's arithmetic, because real files have exact ties (fr2/desk: an estimate stamp 1.65 ms from two
-    ground-truth stamps) that evo breaks by the rounding of the float differences.
+    Times are compared as the float64 seconds evo reads from the files (``Trajectory.t_s``; without them
+    ``t_ns / 1e9`` correctly rounded, which is what evo reads from a TUM file with these times) with evo's
+    arithmetic, because real files have exact ties (fr2/desk: an estimate stamp 1.65 ms from two
+    ground-truth stamps) that evo breaks by the rounding of the float differences. Like evo: when the longer
+    trajectory's times (after the offset) are sorted, repeats allowed, each pose of the shorter one takes the
+    nearer of its two neighbours; when they are not, the first pose at the smallest absolute difference
+    (evo's linear search, with no test of the time span).
 
     Args:
         max_diff_s: largest accepted time difference, seconds.
         offset_s: added to the estimate's times before matching.
 
     Returns:
-        ``(ref_index, est_index)``: int64 ``(M,)`` each, in time order; pair k is
-        ``ref[ref_index[k]]`` with ``est[est_index[k]]``.
+        ``(ref_index, est_index)``: int64 ``(M,)`` each, in the row order of the trajectory with fewer poses
+        (the estimate when both have as many); pair k is ``ref[ref_index[k]]`` with ``est[est_index[k]]``.
 
     Raises:
         InputError: a trajectory is empty, ``max_diff_s`` is negative, or no pair is within ``max_diff_s``
@@ -107,11 +117,27 @@ def associate(ref: Trajectory, est: Trajectory, max_diff_s: float = 0.01,
         raise InputError(f"associate: empty trajectory (ref has {len(ref)} poses, est has {len(est)})")
     if not max_diff_s >= 0:
         raise InputError(f"associate: max_diff_s={max_diff_s}: expected a number >= 0")
+    ref_s, est_s = _seconds(ref), _seconds(est)
     est_is_longer = len(est) > len(ref)
-    short_s, long_s = (_seconds(ref.t_ns), _seconds(est.t_ns)) if est_is_longer else \
-        (_seconds(est.t_ns), _seconds(ref.t_ns))
+    short_s, long_s = (ref_s, est_s) if est_is_longer else (est_s, ref_s)
     long_s = long_s + (offset_s if est_is_longer else -offset_s)  # evo shifts the longer one
+    if np.all(np.diff(long_s) >= 0):
+        short_index, long_index = _nearest_in_sorted(short_s, long_s, max_diff_s)
+    else:
+        short_index, long_index = _nearest_by_linear_search(short_s, long_s, max_diff_s)
+    if len(short_index) == 0:
+        est_s = est_s + offset_s
+        overlap = ref_s.min() <= est_s.max() + max_diff_s and est_s.min() <= ref_s.max() + max_diff_s
+        problem = "no pair of timestamps is within" if overlap else "the time spans do not overlap, even with"
+        raise InputError(
+            f"associate: {problem} max_diff_s={max_diff_s}: ref spans [{ref_s.min():.6f}, {ref_s.max():.6f}] s, "
+            f"est spans [{est_s.min():.6f}, {est_s.max():.6f}] s (after offset_s={offset_s})")
+    return (short_index, long_index) if est_is_longer else (long_index, short_index)
 
+
+def _nearest_in_sorted(short_s: np.ndarray, long_s: np.ndarray,
+                       max_diff_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """evo's binary search (``long_s`` sorted): the nearer neighbour, the earlier one on a tie."""
     upper = np.minimum(np.searchsorted(long_s, short_s, side="right"), len(long_s) - 1)
     diff_upper = long_s[upper] - short_s
     diff_lower = np.where(upper > 0, short_s - long_s[upper - 1], np.inf)
@@ -119,21 +145,30 @@ def associate(ref: Trajectory, est: Trajectory, max_diff_s: float = 0.01,
     take_upper = (diff_upper <= max_diff_s) & (diff_upper < diff_lower)
     take_lower = ~take_upper & (diff_lower <= max_diff_s) & (diff_lower <= diff_upper)
     keep = in_range & (take_upper | take_lower)
-    if not keep.any():
-        ref_s, est_s = _seconds(ref.t_ns), _seconds(est.t_ns) + offset_s
-        overlap = ref_s[0] <= est_s[-1] + max_diff_s and est_s[0] <= ref_s[-1] + max_diff_s
-        problem = "no pair of timestamps is within" if overlap else "the time spans do not overlap, even with"
-        raise InputError(
-            f"associate: {problem} max_diff_s={max_diff_s}: ref spans [{ref_s[0]:.6f}, {ref_s[-1]:.6f}] s, "
-            f"est spans [{est_s[0]:.6f}, {est_s[-1]:.6f}] s (after offset_s={offset_s})")
-    short_index = np.flatnonzero(keep).astype(np.int64)
-    long_index = np.where(take_upper, upper, upper - 1)[keep].astype(np.int64)
-    return (short_index, long_index) if est_is_longer else (long_index, short_index)
+    return np.flatnonzero(keep).astype(np.int64), np.where(take_upper, upper, upper - 1)[keep].astype(np.int64)
 
 
-def _seconds(t_ns: np.ndarray) -> np.ndarray:
-    """Correctly rounded float64 seconds (Python's int division rounds once; numpy's float path twice)."""
-    return np.array([t / 1_000_000_000 for t in t_ns.tolist()], dtype=float)
+def _nearest_by_linear_search(short_s: np.ndarray, long_s: np.ndarray,
+                              max_diff_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """evo's linear search (``long_s`` unsorted): the first index of the smallest ``|long - short|``."""
+    best = np.empty(len(short_s), dtype=np.int64)
+    best_diff = np.empty(len(short_s))
+    block = max(1, _LINEAR_SEARCH_BLOCK // len(long_s))
+    for start in range(0, len(short_s), block):
+        diffs = np.abs(long_s[None, :] - short_s[start:start + block, None])
+        index = np.argmin(diffs, axis=1)
+        best[start:start + block] = index
+        best_diff[start:start + block] = diffs[np.arange(len(index)), index]
+    keep = best_diff <= max_diff_s
+    return np.flatnonzero(keep).astype(np.int64), best[keep]
+
+
+def _seconds(traj: Trajectory) -> np.ndarray:
+    """evo's float seconds of the rows: ``t_s`` when read from a file, else ``t_ns / 1e9`` correctly rounded
+    (Python's int division rounds once; numpy's float path twice)."""
+    if traj.t_s is not None:
+        return traj.t_s
+    return np.array([t / 1_000_000_000 for t in traj.t_ns.tolist()], dtype=float)
 
 
 # ----------------------------------------------------------------------------------------------- alignment

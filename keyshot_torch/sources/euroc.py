@@ -187,12 +187,14 @@ class EurocGroundtruth:
 
 
 def read_groundtruth_csv(path: str | Path,
-                         duplicates: Literal["error", "keep_first"] = "error") -> EurocGroundtruth:
+                         duplicates: Literal["error", "keep_first", "keep_all"] = "error") -> EurocGroundtruth:
     """A EuRoC ground-truth csv: ``t_ns, p xyz, q wxyz`` and optionally ``v xyz, b_w xyz, b_a xyz``.
 
     Every row has the same number of columns: 8 or more; with 17 or more, velocities and biases are
     read too. Quaternions are normalised. ``duplicates="keep_first"`` keeps the first of rows with equal
-    times instead of raising FormatError; times that go back always raise.
+    times instead of raising FormatError, and times that go back raise; ``"keep_all"`` keeps every row in
+    file order, repeated and decreasing times included (evo's reading, for evaluation). The trajectory's
+    ``t_s`` are evo's seconds of the rows, ``float(t_ns) / 1e9``.
     """
     path = Path(path)
     rows = csvio.read_rows(path, widths=(8, None))
@@ -204,12 +206,14 @@ def read_groundtruth_csv(path: str | Path,
     if duplicates == "keep_first":
         keep = csvio.first_of_duplicates(path, t_ns, lines)
         rows, t_ns, lines = [rows[i] for i in keep], t_ns[keep], lines[keep]
-    else:
+    elif duplicates == "error":
         csvio.check_increasing(path, t_ns, lines)
+    elif duplicates != "keep_all":
+        raise InputError(f"duplicates={duplicates!r}: expected 'error', 'keep_first' or 'keep_all'")
     full = bool(rows) and len(rows[0][1]) >= 17
     values = csvio.float_columns(path, rows, 1, 16 if full else 7, GROUNDTRUTH_COLUMNS)
     quats = csvio.unit_quaternions(path, values[:, 3:7], lines)
-    trajectory = Trajectory(t_ns, values[:, :3].copy(), quats)
+    trajectory = Trajectory(t_ns, values[:, :3].copy(), quats, t_s=t_ns.astype(np.float64) / 1e9)
     if not full:
         return EurocGroundtruth(trajectory, None, None, None)
     return EurocGroundtruth(trajectory, values[:, 7:10].copy(), values[:, 10:13].copy(), values[:, 13:16].copy())

@@ -1,9 +1,15 @@
 """Trajectory files: TUM (``t[s] x y z qx qy qz qw``), EuRoC ground-truth csv and KITTI (3x4 row-major).
 
-Readers are strict (FormatError with file and line). Two leniencies, both as in evo: rows with the same
-time as the previous row are dropped (the first is kept; the TUM fr2/desk ground truth has one such pair),
-and quaternions are normalised (files round them; a norm off 1 by more than 1e-2 is an error). Times go
-through exact decimal text, so TUM files written here round-trip nanoseconds. Writers are atomic.
+Readers are strict (FormatError with file and line). Quaternions are normalised (files round them; a norm
+off 1 by more than 1e-2 is an error). Rows are kept by ``order``:
+
+* ``"increasing"`` (the default, for every use that needs a function of time): the first of rows with the
+  same time is kept (the TUM fr2/desk ground truth has one such pair), times that go back are an error;
+* ``"file"`` (evaluation, as evo reads a file): every row in file order, repeated and decreasing times
+  included; :func:`~keyshot_torch.evaluation.ate.associate` then matches them as evo does.
+
+Times go through exact decimal text, so TUM files written here round-trip nanoseconds; each trajectory read
+from a file also carries evo's float seconds of its rows (``Trajectory.t_s``). Writers are atomic.
 """
 from __future__ import annotations
 
@@ -20,19 +26,22 @@ from .euroc_writer import groundtruth_csv_text
 from ..types import Trajectory
 
 TrajectoryFormat = Literal["tum", "euroc", "kitti"]
+RowOrder = Literal["increasing", "file"]
 
 
-def read_tum(path: str | Path) -> Trajectory:
-    """A TUM trajectory file: ``t[s] x y z qx qy qz qw`` per line, ``#`` comments."""
+def read_tum(path: str | Path, order: RowOrder = "increasing") -> Trajectory:
+    """A TUM trajectory file: ``t[s] x y z qx qy qz qw`` per line, ``#`` comments; rows by ``order``."""
     path = Path(path)
+    _check_order(order)
     rows = csvio.read_rows(path, delimiter=None, widths=8)
     t_ns = np.array([csvio.seconds_to_ns(path, line, fields[0]) for line, fields in rows], dtype=np.int64)
+    t_s = np.array([float(fields[0]) for _, fields in rows], dtype=np.float64)
     lines = np.array([line for line, _ in rows], dtype=int)
     # Validate every row before dropping duplicate times, so a malformed duplicate is still reported.
     values = csvio.float_columns(path, rows, 1, 7, ["tx", "ty", "tz", "qx", "qy", "qz", "qw"])
     quat_wxyz = csvio.unit_quaternions(path, values[:, [6, 3, 4, 5]], lines)
-    keep = csvio.first_of_duplicates(path, t_ns, lines)
-    return Trajectory(t_ns[keep], values[keep, :3].copy(), quat_wxyz[keep])
+    keep = csvio.first_of_duplicates(path, t_ns, lines) if order == "increasing" else np.arange(len(rows))
+    return Trajectory(t_ns[keep], values[keep, :3].copy(), quat_wxyz[keep], t_s=t_s[keep])
 
 
 def _text_num(x: float) -> str:
@@ -50,9 +59,10 @@ def write_tum(path: str | Path, traj: Trajectory, header: str | None = "timestam
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
-def read_euroc_csv(path: str | Path) -> Trajectory:
-    """A EuRoC ground-truth style csv (``t_ns, p xyz, q wxyz[, ...]``, 8 or more columns)."""
-    return read_groundtruth_csv(path, duplicates="keep_first").trajectory
+def read_euroc_csv(path: str | Path, order: RowOrder = "increasing") -> Trajectory:
+    """A EuRoC ground-truth style csv (``t_ns, p xyz, q wxyz[, ...]``, 8 or more columns); rows by ``order``."""
+    _check_order(order)
+    return read_groundtruth_csv(path, duplicates="keep_first" if order == "increasing" else "keep_all").trajectory
 
 
 def write_euroc_csv(path: str | Path, traj: Trajectory, velocities_xyz: np.ndarray | None = None,
@@ -108,12 +118,15 @@ def guess_format(path: str | Path) -> TrajectoryFormat:
                             "or a comma-separated EuRoC csv", line)
 
 
-def read_trajectory(path: str | Path, format: TrajectoryFormat | None = None) -> Trajectory:
+def read_trajectory(path: str | Path, format: TrajectoryFormat | None = None,
+                    order: RowOrder = "increasing") -> Trajectory:
     """Read a trajectory in any supported format (guessed from the content when ``format`` is None).
 
-    A EuRoC ASL folder gives its ground truth. KITTI poses get ``t_ns = index`` (0, 1, 2, ...).
+    A EuRoC ASL folder gives its ground truth (strictly increasing times). KITTI poses get
+    ``t_ns = index`` (0, 1, 2, ...). ``order``: see the module docstring.
     """
     path = Path(path)
+    _check_order(order)
     if path.is_dir():
         sequence = EurocSequence(path)
         if sequence.groundtruth is None:
@@ -123,13 +136,18 @@ def read_trajectory(path: str | Path, format: TrajectoryFormat | None = None) ->
         raise InputError(f"{path}: file not found")
     format = format or guess_format(path)
     if format == "tum":
-        return read_tum(path)
+        return read_tum(path, order)
     if format == "euroc":
-        return read_euroc_csv(path)
+        return read_euroc_csv(path, order)
     if format == "kitti":
         poses = read_kitti(path)
         return Trajectory.from_poses(np.arange(len(poses), dtype=np.int64), poses)
     raise InputError(f"trajectory format {format!r}: expected one of tum, euroc, kitti")
+
+
+def _check_order(order: str) -> None:
+    if order not in ("increasing", "file"):
+        raise InputError(f"order={order!r}: expected 'increasing' or 'file'")
 
 
 def _check_finite(traj: Trajectory) -> None:

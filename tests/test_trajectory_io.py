@@ -158,6 +158,12 @@ def test_tum_duplicate_time_keeps_first(tmp_path):
     assert traj.positions_xyz[:, 0].tolist() == [1.0, 3.0]
 
 
+def test_a_byte_order_mark_is_skipped_as_evo_does(tmp_path):
+    path = tmp_path / "bom.txt"
+    path.write_bytes(b"\xef\xbb\xbf1.0 1 2 3 0 0 0 1\n2.0 4 5 6 0 0 0 1\n")
+    assert read_trajectory(path).positions_xyz.tolist() == [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]
+
+
 def test_file_order_keeps_every_row_as_evo_reads_them(tmp_path):
     tum = tmp_path / "rows.txt"
     tum.write_text("2.0 1 0 0 0 0 0 1\n1.0 2 0 0 0 0 0 1\n1.0 3 0 0 0 0 0 1\n1.0000000004 4 0 0 0 0 0 1\n")

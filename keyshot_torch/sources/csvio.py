@@ -30,7 +30,7 @@ def read_rows(path: str | Path, *, delimiter: str | None = ",",
     if not path.is_file():
         raise InputError(f"{path}: file not found")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a leading byte-order mark is skipped, as evo does
     except UnicodeDecodeError:
         raise FormatError(path, "not a UTF-8 text file") from None
     least, most = (widths, widths) if isinstance(widths, int) else (widths or (0, None))
@@ -170,8 +170,9 @@ def unit_quaternions(path: Path, quats: np.ndarray, lines: list[int] | np.ndarra
     Files round quaternions to a few digits, so their norms are only close to 1.
     Shape: ``(N, 4)`` -> ``(N, 4)``.
     """
-    norms = np.linalg.norm(quats, axis=1)
-    bad = np.flatnonzero(np.abs(norms - 1.0) > tolerance)
+    with np.errstate(over="ignore"):  # a component near 1e154 squares to infinity: a bad norm, said below
+        norms = np.linalg.norm(quats, axis=1)
+    bad = np.flatnonzero(~(np.abs(norms - 1.0) <= tolerance))
     if len(bad):
         i = int(bad[0])
         raise FormatError(path, f"quaternion has norm {norms[i]:.6g}; expected a unit quaternion", int(lines[i]))

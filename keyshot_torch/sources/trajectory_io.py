@@ -85,7 +85,9 @@ def read_kitti(path: str | Path) -> np.ndarray:
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, :] = values.reshape(-1, 3, 4)
     for (line, _), R in zip(rows, poses[:, :3, :3]):
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
+        with np.errstate(over="ignore", invalid="ignore"):  # huge entries overflow: not a rotation either
+            is_rotation = np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0
+        if not is_rotation:
             raise FormatError(path, "the 3x3 rotation part is not a rotation matrix", line)
     return poses
 

@@ -18,7 +18,7 @@ import pytest
 from keyshot_torch.commands.ate import ate_command
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation.ate import associate, ate
-from keyshot_torch.evaluation.trajectory import read_trajectory, write_euroc_csv, write_tum
+from keyshot_torch.sources.trajectory_io import read_trajectory, write_euroc_csv, write_tum
 from keyshot_torch.types import Trajectory
 
 evo_sync = pytest.importorskip("evo.core.sync", reason="evo (dev dependency, the reference) is not installed")

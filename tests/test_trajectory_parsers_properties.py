@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import KeyshotError
-from keyshot_torch.evaluation.trajectory import read_euroc_csv, read_kitti, read_trajectory, read_tum
+from keyshot_torch.sources.trajectory_io import read_euroc_csv, read_kitti, read_trajectory, read_tum
 from keyshot_torch.types import Trajectory
 
 hypothesis = pytest.importorskip("hypothesis", reason="hypothesis (dev dependency) is not installed")

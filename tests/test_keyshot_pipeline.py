@@ -22,7 +22,7 @@ from keyshot_torch.evaluation.selection import boundary_scores, item_stretches, 
 from keyshot_torch.keyshot.config import KeyShotConfig
 from keyshot_torch.keyshot.pipeline import KeyShotPipeline, run_keyshot, to_working_gray, warped_cell_similarity
 from keyshot_torch.selectors import SELECTORS, make_selector, run_selector
-from keyshot_torch.synth.config import HandheldConfig, ImuConfig, RigConfig, SceneConfig, SynthConfig
+from keyshot_torch.synth.config import HandheldConfig, ImuSynthConfig, RigConfig, SceneConfig, SynthConfig
 from keyshot_torch.synth.generate import generate_world
 from keyshot_torch.synth.world import SyntheticSequence
 from keyshot_torch.types import Frame, FrameObservation
@@ -63,7 +63,7 @@ def worlds(tmp_path_factory):
         for seed in SEEDS:
             folder = tmp_path_factory.mktemp("keyshot") / f"seed{seed}"
             config = load_config(SynthConfig, seed=seed, rig=RIG, handheld=HandheldConfig(script=SCRIPT),
-                                 scene=SceneConfig(landmarks_per_m2=2.0), imu=ImuConfig(enabled=False))
+                                 scene=SceneConfig(landmarks_per_m2=2.0), imu=ImuSynthConfig(enabled=False))
             generate_world(config, folder, progress=False)
             out[seed] = SyntheticSequence(folder)
     finally:

@@ -330,11 +330,11 @@ def test_config_from_yaml(tmp_path):
 def world(tmp_path_factory):
     """A synthetic stereo world: the hand-held room (512x384 colour, baseline 0.11 m, noise-free) orbiting
     item 0, 4 frames at 2 Hz (needs no shared data)."""
-    from keyshot_torch.synth.config import ImuConfig, RenderConfig, SynthConfig
+    from keyshot_torch.synth.config import ImuSynthConfig, RenderConfig, SynthConfig
     from keyshot_torch.synth.generate import generate_world
 
     base = load_config(SynthConfig)
-    config = replace(base, frames=4, render=RenderConfig(noise_std=0.0), imu=ImuConfig(enabled=False),
+    config = replace(base, frames=4, render=RenderConfig(noise_std=0.0), imu=ImuSynthConfig(enabled=False),
                      rig=replace(base.rig, stereo=True, fps=2.0),
                      handheld=replace(base.handheld, script=("orbit:0:4",)))
     out = tmp_path_factory.mktemp("recon") / "world"

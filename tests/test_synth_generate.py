@@ -127,7 +127,7 @@ def test_stereo_imu_and_groundtruth_written(stereo):
 
 def test_written_world_reads_back_as_generated(handheld):
     """Ground truth and IMU read back from the EuRoC folder equal the generator's own world."""
-    from keyshot_torch.synth.config import ImuConfig
+    from keyshot_torch.synth.config import ImuSynthConfig
     from keyshot_torch.synth.generate import build_world
     from keyshot_torch.synth.imu import synthesize_imu
 
@@ -144,10 +144,10 @@ def test_written_world_reads_back_as_generated(handheld):
     imu = seq.euroc.imu
     assert np.array_equal(imu.t_ns, noise_free.t_ns)
     # the written IMU is the noise-free signal plus noise of EuRoC's density (discrete std = density * sqrt(rate))
-    expected_std = ImuConfig().accelerometer_noise_density * np.sqrt(200.0)
+    expected_std = ImuSynthConfig().accelerometer_noise_density * np.sqrt(200.0)
     residual = imu.accel_m_s2 - noise_free.accel_m_s2
     assert 0.5 * expected_std < residual.std() < 3 * expected_std
-    assert seq.euroc.imu_noise["accelerometer_noise_density"] == ImuConfig().accelerometer_noise_density
+    assert seq.euroc.imu_noise["accelerometer_noise_density"] == ImuSynthConfig().accelerometer_noise_density
 
 
 def test_every_shipped_config_builds_its_world():

@@ -8,7 +8,7 @@ import pytest
 
 from keyshot_torch.errors import InputError, ShapeError
 from keyshot_torch.geometry import so3_exp
-from keyshot_torch.synth.config import EurocPlaybackConfig, HandheldConfig, ImuConfig
+from keyshot_torch.synth.config import EurocPlaybackConfig, HandheldConfig, ImuSynthConfig
 from keyshot_torch.synth.handheld import handheld_investigation
 from keyshot_torch.synth.imu import integrate_imu, synthesize_imu
 from keyshot_torch.synth.trajectory import ContinuousTrajectory, euroc_playback
@@ -91,7 +91,7 @@ def test_noise_free_euroc_playback_integrates_back_within_1cm():
 
 
 def test_noise_has_the_configured_densities(handheld):
-    config = ImuConfig()
+    config = ImuSynthConfig()
     span = dict(end_ns=handheld.start_ns + 20 * S)
     clean, _ = synthesize_imu(handheld, np.eye(4), 200.0, None, None, **span)
     noisy, biases = synthesize_imu(handheld, np.eye(4), 200.0, config, np.random.default_rng(5), **span)
@@ -122,7 +122,7 @@ def test_noisy_drift_matches_the_noise_model(handheld):
     (the estimate's own spread is about 10 %), so a missing, doubled or mis-scaled term fails. Measured
     over 40 seeds: 0.200 m and 0.395 m.
     """
-    config = ImuConfig()
+    config = ImuSynthConfig()
     T = 10.0
     span = dict(end_ns=handheld.start_ns + int(T * S))
     predicted = np.sqrt(3 * (config.accelerometer_noise_density * T**1.5 / np.sqrt(3)) ** 2
@@ -144,9 +144,9 @@ def test_noisy_drift_matches_the_noise_model(handheld):
 
 def test_same_seed_same_samples_other_seed_differs(handheld):
     span = dict(end_ns=handheld.start_ns + S)
-    a, ba = synthesize_imu(handheld, np.eye(4), 200.0, ImuConfig(), np.random.default_rng(3), **span)
-    b, bb = synthesize_imu(handheld, np.eye(4), 200.0, ImuConfig(), np.random.default_rng(3), **span)
-    c, _ = synthesize_imu(handheld, np.eye(4), 200.0, ImuConfig(), np.random.default_rng(4), **span)
+    a, ba = synthesize_imu(handheld, np.eye(4), 200.0, ImuSynthConfig(), np.random.default_rng(3), **span)
+    b, bb = synthesize_imu(handheld, np.eye(4), 200.0, ImuSynthConfig(), np.random.default_rng(3), **span)
+    c, _ = synthesize_imu(handheld, np.eye(4), 200.0, ImuSynthConfig(), np.random.default_rng(4), **span)
     assert np.array_equal(a.accel_m_s2, b.accel_m_s2) and np.array_equal(ba.accel_m_s2, bb.accel_m_s2)
     assert not np.array_equal(a.gyro_rad_s, c.gyro_rad_s)
 

@@ -157,8 +157,7 @@ def imu_answer(observations: Sequence[FrameObservation], key: int, stop: int, co
     rearm = next((k for k in range(key + 1, stop + 1) if observations[k].t_ns >= t_rearm), None)
     if rearm is None:
         return None
-    trigger = ImuTrigger(config.imu_threshold_m_s2, config.imu_window_s, 0.0, config.imu_rate_hz,
-                         config.imu_gap_periods)
+    trigger = ImuTrigger(dataclasses.replace(config.imu_trigger, refractory_s=0.0))
     obs = observations[rearm]
     trigger.update(obs.index, obs.t_ns, _imu_window(observations, rearm, config.imu_window_s))
     for k in range(rearm + 1, stop + 1):

@@ -12,7 +12,7 @@ import typing
 from ..config import from_dict
 from ..errors import InputError
 from .base import AnyOf, Selector, run_selector
-from .geometric import GeometricConfig, GeometricSelector, ImuConfig, ImuSelector
+from .geometric import GeometricConfig, GeometricSelector, ImuSelector, ImuTriggerConfig
 from .interval import IntervalConfig, IntervalSelector
 from .keyshot import KeyShotConfig, KeyShotSelector
 from .learned import LearnedConfig, LearnedSelector
@@ -24,7 +24,7 @@ SELECTORS: dict[str, tuple[type[Selector], type]] = {
     OrbSlam3Selector.name: (OrbSlam3Selector, OrbSlam3Config),
     VinsSelector.name: (VinsSelector, VinsConfig),
     IntervalSelector.name: (IntervalSelector, IntervalConfig),
-    ImuSelector.name: (ImuSelector, ImuConfig),
+    ImuSelector.name: (ImuSelector, ImuTriggerConfig),
     LearnedSelector.name: (LearnedSelector, LearnedConfig),
     KeyShotSelector.name: (KeyShotSelector, KeyShotConfig),
 }
@@ -84,7 +84,7 @@ def _type_name(tp) -> str:
 
 
 __all__ = [
-    "AnyOf", "GeometricConfig", "GeometricSelector", "ImuConfig", "ImuSelector", "IntervalConfig",
+    "AnyOf", "GeometricConfig", "GeometricSelector", "ImuSelector", "ImuTriggerConfig", "IntervalConfig",
     "IntervalSelector", "OrbSlam3Config", "OrbSlam3Selector", "SELECTORS", "Selector", "VinsConfig",
     "VinsSelector", "describe_selectors", "format_selectors", "make_selector", "register_selector",
     "run_selector",

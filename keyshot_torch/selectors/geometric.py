@@ -32,6 +32,25 @@ from .zones import ZoneRecord, balance_distance, compare_zones, empty_record, zo
 
 
 @dataclass(frozen=True)
+class ImuTriggerConfig:
+    """Settings of :class:`ImuTrigger` (the ``imu`` selector's; :class:`GeometricConfig`'s ``imu_*`` fields take
+    their defaults from here): ``threshold_m_s2``, ``window_s``, ``refractory_s``, ``rate_hz`` (nominal sample
+    rate), ``gap_periods``."""
+
+    threshold_m_s2: float = 1.0
+    window_s: float = 0.1
+    refractory_s: float = 0.5
+    rate_hz: float = 200.0
+    gap_periods: float = 3.0
+
+    def __post_init__(self):
+        if not (self.threshold_m_s2 > 0 and self.window_s > 0 and self.refractory_s >= 0 and self.rate_hz > 0
+                and self.gap_periods > 1):
+            raise InputError("ImuTriggerConfig: expected threshold_m_s2, window_s, rate_hz > 0, refractory_s >= 0 "
+                             "and gap_periods > 1")
+
+
+@dataclass(frozen=True)
 class GeometricConfig:
     """Settings of :class:`GeometricSelector` (the only place their defaults live).
 
@@ -41,8 +60,8 @@ class GeometricConfig:
     ``loss_exponent``, ``ease``, floor ``max(floor_abs, floor_ratio * M_t)``; ``coverage_ratio`` (0 disables).
     Balance: ``balance``, ``balance_window`` (frames a passing frame waits for a better-centred rival; the latency),
     ``collapse_ratio`` (the window closes early when ``M_t`` drops below this share of the first candidate's).
-    IMU (:class:`ImuTrigger`): ``imu``, ``imu_threshold_m_s2``, ``imu_window_s``, ``imu_refractory_s``,
-    ``imu_rate_hz`` (nominal sample rate), ``imu_gap_periods``.
+    IMU (:class:`ImuTrigger`): ``imu``, then the fields of :class:`ImuTriggerConfig` prefixed ``imu_``
+    (:attr:`imu_trigger` gathers them).
     """
 
     ind: bool = True
@@ -61,11 +80,11 @@ class GeometricConfig:
     balance_window: int = 3
     collapse_ratio: float = 0.5
     imu: bool = True
-    imu_threshold_m_s2: float = 1.0
-    imu_window_s: float = 0.1
-    imu_refractory_s: float = 0.5
-    imu_rate_hz: float = 200.0
-    imu_gap_periods: float = 3.0
+    imu_threshold_m_s2: float = ImuTriggerConfig.threshold_m_s2
+    imu_window_s: float = ImuTriggerConfig.window_s
+    imu_refractory_s: float = ImuTriggerConfig.refractory_s
+    imu_rate_hz: float = ImuTriggerConfig.rate_hz
+    imu_gap_periods: float = ImuTriggerConfig.gap_periods
 
     def __post_init__(self):
         checks = [("zone_width_deg", self.zone_width_deg > 0), ("zone_count", self.zone_count >= 1),
@@ -80,6 +99,12 @@ class GeometricConfig:
         bad = [name for name, ok in checks if not ok]
         if bad:
             raise InputError(f"GeometricConfig: out-of-range value for {', '.join(bad)}")
+
+    @property
+    def imu_trigger(self) -> ImuTriggerConfig:
+        """The ``imu_*`` fields as the trigger's own settings."""
+        return ImuTriggerConfig(self.imu_threshold_m_s2, self.imu_window_s, self.imu_refractory_s, self.imu_rate_hz,
+                                self.imu_gap_periods)
 
 
 def change_threshold(matched: int, changed: int, zoned: int, reference: tuple[int, int] | None,
@@ -123,7 +148,7 @@ def change_threshold(matched: int, changed: int, zoned: int, reference: tuple[in
 
 
 class ImuTrigger:
-    """Key-frame on a change of acceleration, independent of the camera.
+    """Key-frame on a change of acceleration, independent of the camera (settings: :class:`ImuTriggerConfig`).
 
     Definition: at each frame, ``m_t`` is the mean specific force (body frame) over the samples of the last
     ``window_s`` seconds. The *change* is ``|m_t - m_ref|`` where ``m_ref`` is the same mean at the last key-frame.
@@ -143,13 +168,13 @@ class ImuTrigger:
     never fires. Until a window is full (``0.8 * window_s * rate_hz`` samples) the change is NaN.
     """
 
-    def __init__(self, threshold_m_s2: float = 1.0, window_s: float = 0.1, refractory_s: float = 0.5,
-                 rate_hz: float = 200.0, gap_periods: float = 3.0, history: int = 8):
-        self.threshold = threshold_m_s2
-        self._window_ns = int(round(window_s * 1e9))
-        self._refractory_ns = int(round(refractory_s * 1e9))
-        self._gap_ns = gap_periods * 1e9 / rate_hz
-        self._full = max(1, int(0.8 * window_s * rate_hz))
+    def __init__(self, config: ImuTriggerConfig | None = None, history: int = 8):
+        c = config or ImuTriggerConfig()
+        self.threshold = c.threshold_m_s2
+        self._window_ns = int(round(c.window_s * 1e9))
+        self._refractory_ns = int(round(c.refractory_s * 1e9))
+        self._gap_ns = c.gap_periods * 1e9 / c.rate_hz
+        self._full = max(1, int(0.8 * c.window_s * c.rate_hz))
         self._history = history
         self.reset()
 
@@ -205,8 +230,7 @@ class ImuTrigger:
 
 
 def _imu_trigger(config: GeometricConfig) -> ImuTrigger:
-    return ImuTrigger(config.imu_threshold_m_s2, config.imu_window_s, config.imu_refractory_s, config.imu_rate_hz,
-                      config.imu_gap_periods, history=config.balance_window + 2)
+    return ImuTrigger(config.imu_trigger, history=config.balance_window + 2)
 
 
 @dataclass(frozen=True)
@@ -353,34 +377,16 @@ def _nan_last(value: float) -> float:
     return math.inf if math.isnan(value) else value
 
 
-@dataclass(frozen=True)
-class ImuConfig:
-    """Settings of :class:`ImuSelector` (see :class:`ImuTrigger`)."""
-
-    threshold_m_s2: float = 1.0
-    window_s: float = 0.1
-    refractory_s: float = 0.5
-    rate_hz: float = 200.0
-    gap_periods: float = 3.0
-
-    def __post_init__(self):
-        if not (self.threshold_m_s2 > 0 and self.window_s > 0 and self.refractory_s >= 0 and self.rate_hz > 0
-                and self.gap_periods > 1):
-            raise InputError("ImuConfig: expected threshold_m_s2, window_s, rate_hz > 0, refractory_s >= 0 "
-                             "and gap_periods > 1")
-
-
 class ImuSelector(Selector):
     """The IMU trigger alone, as a selector (to combine with a visual baseline through :class:`AnyOf`)."""
 
     name = "imu"
     stats_keys = ("imu_change",)
 
-    def __init__(self, config: ImuConfig | None = None):
+    def __init__(self, config: ImuTriggerConfig | None = None):
         super().__init__()
-        self.config = config or ImuConfig()
-        c = self.config
-        self._trigger = ImuTrigger(c.threshold_m_s2, c.window_s, c.refractory_s, c.rate_hz, c.gap_periods)
+        self.config = config or ImuTriggerConfig()
+        self._trigger = ImuTrigger(self.config)
         self.reset()
 
     def reset(self) -> None:

@@ -72,7 +72,7 @@ class EurocPlaybackConfig:
 
 
 @dataclass(frozen=True)
-class ImuConfig:
+class ImuSynthConfig:
     """IMU synthesis; densities are EuRoC's (ADIS16448) sensor.yaml values."""
 
     enabled: bool = True
@@ -95,4 +95,4 @@ class SynthConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     handheld: HandheldConfig = field(default_factory=HandheldConfig)
     euroc: EurocPlaybackConfig = field(default_factory=EurocPlaybackConfig)
-    imu: ImuConfig = field(default_factory=ImuConfig)
+    imu: ImuSynthConfig = field(default_factory=ImuSynthConfig)

@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import InputError, ShapeError
 from ..geometry import so3_exp_batch
 from ..types import ImuSamples, Trajectory
-from .config import ImuConfig
+from .config import ImuSynthConfig
 from .trajectory import ContinuousTrajectory
 
 GRAVITY_WORLD = (0.0, 0.0, -9.81)
@@ -51,9 +51,9 @@ def imu_times(start_ns: int, end_ns: int, rate_hz: float) -> np.ndarray:
     return start_ns + np.round(np.arange(n) * (1e9 / rate_hz)).astype(np.int64)
 
 
-def synthesize_imu(traj: ContinuousTrajectory, T_body_imu: np.ndarray, rate_hz: float, noise: ImuConfig | None,
-                   rng: np.random.Generator, start_ns: int | None = None, end_ns: int | None = None,
-                   gravity_world=GRAVITY_WORLD) -> tuple[ImuSamples, ImuBiases]:
+def synthesize_imu(traj: ContinuousTrajectory, T_body_imu: np.ndarray, rate_hz: float,
+                   noise: ImuSynthConfig | None, rng: np.random.Generator, start_ns: int | None = None,
+                   end_ns: int | None = None, gravity_world=GRAVITY_WORLD) -> tuple[ImuSamples, ImuBiases]:
     """IMU samples at ``rate_hz`` of a sensor mounted at ``T_body_imu`` on the moving body.
 
     Args:

@@ -5,6 +5,7 @@ import argparse
 import sys
 
 from keyshot_torch.errors import KeyshotError
+from keyshot_torch.selectors.learned import LearnedConfig
 
 from .onnx import export_command
 
@@ -15,7 +16,7 @@ def main(argv: list[str] | None = None) -> int:
                                                  "metadata) and check onnxruntime against torch.")
     parser.add_argument("checkpoint", help="policy.pt or checkpoints/last.ckpt of a training run")
     parser.add_argument("--out", required=True, help="the .onnx file to write")
-    parser.add_argument("--threshold", type=float, default=0.5, help="decision threshold of the parity check")
+    parser.add_argument("--threshold", type=float, default=LearnedConfig.threshold, help="decision threshold of the parity check")
     parser.add_argument("--legacy", action="store_true", help="use the TorchScript exporter instead of dynamo")
     args = parser.parse_args(argv)
     try:

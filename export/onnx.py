@@ -40,6 +40,7 @@ from keyshot_torch.policy.runtime import (
     TorchPolicy,
     read_bundle,
 )
+from keyshot_torch.selectors.learned import LearnedConfig
 
 PARITY_ATOL = 1e-5
 OPSET = 20
@@ -73,8 +74,8 @@ def _stream(policy, features: np.ndarray, threshold: float) -> tuple[np.ndarray,
     return probabilities, decisions
 
 
-def check_parity(torch_policy: TorchPolicy, onnx_policy: OnnxPolicy, features: np.ndarray, threshold: float = 0.5,
-                 atol: float = PARITY_ATOL) -> ParityReport:
+def check_parity(torch_policy: TorchPolicy, onnx_policy: OnnxPolicy, features: np.ndarray,
+                 threshold: float = LearnedConfig.threshold, atol: float = PARITY_ATOL) -> ParityReport:
     """Compare the two runtimes on recorded ``features`` (``(N, F)``); see the module docstring."""
     features = np.asarray(features, dtype=np.float32)
     p_torch, d_torch = _stream(torch_policy, features, threshold)
@@ -100,7 +101,7 @@ def _recorded_features(checkpoint: Path, mean: np.ndarray, std: np.ndarray) -> n
 
 
 def export_policy(checkpoint: str | Path, out_path: str | Path, *, features: np.ndarray | None = None,
-                  threshold: float = 0.5, dynamo: bool = True) -> Path:
+                  threshold: float = LearnedConfig.threshold, dynamo: bool = True) -> Path:
     """Write the policy of ``checkpoint`` to ``out_path`` as ONNX (see :func:`export_policy_with_report`).
 
     Returns:
@@ -111,7 +112,8 @@ def export_policy(checkpoint: str | Path, out_path: str | Path, *, features: np.
 
 
 def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, features: np.ndarray | None = None,
-                              threshold: float = 0.5, dynamo: bool = True) -> tuple[Path, ParityReport]:
+                              threshold: float = LearnedConfig.threshold, dynamo: bool = True
+                              ) -> tuple[Path, ParityReport]:
     """Write the policy of ``checkpoint`` (``policy.pt`` or the Lightning ``last.ckpt``) to ``out_path`` as ONNX.
 
     ``dynamo`` picks torch's default exporter (True) or the TorchScript one (False, faster to run, deprecated).
@@ -186,7 +188,8 @@ def parity_summary(report: ParityReport) -> str:
             f"{'identical' if report.decisions_equal else 'DIFFERENT'} ({report.keyframes_torch} key-frames)")
 
 
-def export_command(checkpoint: str | Path, out_path: str | Path, threshold: float = 0.5, dynamo: bool = True) -> str:
+def export_command(checkpoint: str | Path, out_path: str | Path, threshold: float = LearnedConfig.threshold,
+                   dynamo: bool = True) -> str:
     """Export and return a one-line summary (file, size, parity)."""
     path, report = export_policy_with_report(checkpoint, out_path, threshold=threshold, dynamo=dynamo)
     return f"{path} ({os.path.getsize(path) / 1024:.1f} KiB); {parity_summary(report)}"

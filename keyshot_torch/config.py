@@ -2,7 +2,8 @@
 
 Each stage defines its own frozen dataclass config next to its code; its field defaults are the only place
 a default lives. This module turns YAML mappings into those dataclasses (nested dataclasses, tuples and
-optionals included), rejecting unknown keys by name, and writes them back.
+optionals included), rejecting unknown keys by name, and writes them back. :func:`project_path` resolves the
+paths that configs name.
 """
 from __future__ import annotations
 
@@ -17,6 +18,29 @@ import yaml
 from .errors import FormatError, InputError
 
 C = TypeVar("C")
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+"""The source checkout (or editable install) that holds ``keyshot_torch/`` and the shipped ``configs/``."""
+
+
+def project_path(path: str | Path, config_path: str | Path | None = None) -> Path | None:
+    """A path named in a config, made absolute; None when it exists nowhere.
+
+    An absolute path is taken as it is; a relative one is looked for under the working directory, then under each
+    folder above ``config_path`` that holds a ``configs/`` folder (the config's project root), then under
+    :data:`PROJECT_ROOT`, and the first that exists is returned.
+    """
+    candidate = Path(path).expanduser()
+    if candidate.is_absolute():
+        return candidate if candidate.exists() else None
+    roots = [Path.cwd()]
+    if config_path is not None:
+        roots += [p for p in Path(config_path).resolve().parents if (p / "configs").is_dir()]
+    roots.append(PROJECT_ROOT)
+    for root in roots:
+        if (root / candidate).exists():
+            return (root / candidate).resolve()
+    return None
 
 
 def from_dict(cls: type[C], data: dict | None, *, where: str = "config") -> C:

@@ -31,10 +31,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from .config import PROJECT_ROOT
 from .errors import InputError
 from .keyshot.report import href, summary_table
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
 TRAIN_CONFIG = Path("configs/train/demo.yaml")
 ABLATION_CONFIG = Path("configs/ablation/demo_small.yaml")
 EUROC_CONFIG = Path("configs/synth/euroc_v101.yaml")

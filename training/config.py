@@ -13,6 +13,7 @@ import yaml
 from keyshot_torch.config import to_dict
 from keyshot_torch.errors import InputError
 from keyshot_torch.selectors.geometric import GeometricConfig
+from keyshot_torch.selectors.learned import LearnedConfig
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ class DaggerConfig:
     rounds: int = 2
     first_epoch: int = 15
     every_epochs: int = 5
-    threshold: float = 0.5
+    threshold: float = LearnedConfig.threshold
 
     def __post_init__(self):
         if self.rounds < 0 or self.first_epoch < 1 or self.every_epochs < 1:
@@ -106,7 +107,7 @@ class EvaluationConfig:
     """Held-out scoring: key-frames matched one to one within ``tolerance`` frames."""
 
     tolerance: int = 2
-    threshold: float = 0.5
+    threshold: float = LearnedConfig.threshold
 
 
 @dataclass(frozen=True)

@@ -95,7 +95,7 @@ def teacher_forced_features(observations: Sequence[FrameObservation], keyframes:
     return np.array(rows, dtype=np.float32).reshape(len(observations), len(FEATURE_NAMES))
 
 
-def rollout(policy, observations: Sequence[FrameObservation], threshold: float = 0.5
+def rollout(policy, observations: Sequence[FrameObservation], threshold: float = LearnedConfig.threshold
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run the student (a :class:`TorchPolicy` or :class:`OnnxPolicy`) as :class:`LearnedSelector`.
 

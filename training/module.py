@@ -17,6 +17,8 @@ import torch.nn.functional as F
 from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import PolicyBundle, TorchPolicy
 
+from .config import EvaluationConfig, OptimConfig
+
 
 class PolicyModule(L.LightningModule):
     """Trains ``model`` on padded segments ``{"features" (B, T, F), "labels" (B, T), "mask" (B, T)}``.
@@ -30,8 +32,9 @@ class PolicyModule(L.LightningModule):
         config_hash: the training config's hash, stored with the exported policy.
     """
 
-    def __init__(self, model: KeyframePolicyNet, mean, std, pos_weight: float = 1.0, lr: float = 3e-3,
-                 weight_decay: float = 1e-4, threshold: float = 0.5, config_hash: str = ""):
+    def __init__(self, model: KeyframePolicyNet, mean, std, pos_weight: float = 1.0, lr: float = OptimConfig.lr,
+                 weight_decay: float = OptimConfig.weight_decay, threshold: float = EvaluationConfig.threshold,
+                 config_hash: str = ""):
         super().__init__()
         self.model = model
         self.register_buffer("mean", torch.as_tensor(np.asarray(mean), dtype=torch.float32))

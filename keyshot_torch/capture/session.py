@@ -162,7 +162,7 @@ class CaptureSession:
     """
 
     def __init__(self, policy, analytic: Selector | str | None = None, *, analytic_config: dict | None = None,
-                 rig: StereoRig | None = None, fps: float | None = None, threshold: float = 0.5,
+                 rig: StereoRig | None = None, fps: float | None = None, threshold: float = LearnedConfig.threshold,
                  keyshots: bool = True, keyshot_config: KeyShotConfig | None = None, min_tracked: int = 20,
                  policy_name: str | None = None):
         runtime = _load_policy(policy)

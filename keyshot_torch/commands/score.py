@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..evaluation.selection import (
+    BOUNDARY_TOLERANCE,
     boundaries_of_segments,
     boundary_scores,
     keyshot_coverage,
@@ -48,7 +49,8 @@ def _row(method: str, predicted: list[int], labels: dict, tolerance: int, keyfra
     return ScoreRow(method, scores, revisits, keyframes, len(predicted))
 
 
-def score_run(run: KeyShotRun, labels: dict, tolerance: int = 5, baselines: bool = True) -> list[ScoreRow]:
+def score_run(run: KeyShotRun, labels: dict, tolerance: int = BOUNDARY_TOLERANCE, baselines: bool = True
+              ) -> list[ScoreRow]:
     """Score ``run`` and (with ``baselines``) the baselines on its input against ``labels``."""
     result = run.result
     if labels["frames"] != result.frames:
@@ -132,7 +134,8 @@ def _footer(labels: dict, baselines: bool, run: KeyShotRun | None = None) -> str
     return "\n".join(lines) + "\n"
 
 
-def score_command(run_dir: str | Path, labels_path: str | Path, tolerance: int = 5, baselines: bool = True) -> str:
+def score_command(run_dir: str | Path, labels_path: str | Path, tolerance: int = BOUNDARY_TOLERANCE,
+                  baselines: bool = True) -> str:
     """The ``keyshot score`` table of one run folder against its ``labels.json``."""
     run = read_keyshot_run(run_dir)
     labels = load_labels(labels_path)
@@ -140,7 +143,7 @@ def score_command(run_dir: str | Path, labels_path: str | Path, tolerance: int =
     return f"{run_dir}\n" + format_table(rows, tolerance) + _footer(labels, baselines, run)
 
 
-def score_many_command(pairs: list[tuple[str | Path, str | Path]], tolerance: int = 5,
+def score_many_command(pairs: list[tuple[str | Path, str | Path]], tolerance: int = BOUNDARY_TOLERANCE,
                        baselines: bool = True) -> str:
     """One table per ``(run_dir, labels_path)`` pair and a table of the means over all of them."""
     parts, tables = [], []

@@ -24,9 +24,10 @@ Layout of the file (unknown keys are rejected by name)::
                                # variant whose selector is orbslam3)
     tolerance: 5               # keyshot: boundary tolerance in frames
 
-Relative paths (sequences, and string parameters that contain a ``/``, such as a policy file) are resolved
-against the working directory, then the project root of the config file (the folder holding ``configs/``),
-and stored absolute, so workers started elsewhere find them. Everything that can be checked without running
+The file is read into :class:`AblationFile` by :func:`~keyshot_torch.config.from_dict` (a key set to null takes
+its default). Relative paths (sequences, and string parameters that contain a ``/``, such as a policy file) are
+resolved by :func:`~keyshot_torch.config.project_path` (the working directory, then the project root of the config
+file, the folder holding ``configs/``) and stored absolute, so workers started elsewhere find them. Everything that can be checked without running
 is checked at load: selectors are built with their parameters for every mode, KeyShotConfig overrides are
 parsed, synthetic configs are read (a slam grid needs a stereo rig, stereo-inertial an IMU), keyshot
 sequences need labels.
@@ -37,16 +38,61 @@ import copy
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal, get_args
 
-from ..config import from_dict, load_yaml
+from ..config import from_dict, load_yaml, project_path
 from ..errors import InputError
-from ..odometry.config import MODES, OdometryConfig
+from ..odometry.config import MODES, Mode, OdometryConfig
+from .selection import BOUNDARY_TOLERANCE
 
-KINDS = ("slam", "keyshot")
-TOP_LEVEL_KEYS = ("kind", "seeds", "modes", "frames", "sequences", "selectors", "variants", "odometry", "baseline",
-                  "tolerance")
+Kind = Literal["slam", "keyshot"]
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
+
+# ----------------------------------------------------------------------------------------- the file as written
+
+@dataclass(frozen=True)
+class SequenceEntry:
+    """One entry of ``sequences:`` (a bare path is ``{path: ...}``)."""
+
+    path: str
+    name: str | None = None
+    synth: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class VariantEntry:
+    """One entry of ``selectors:`` or ``variants:`` (a bare name is ``{name: ...}``); ``selector``: slam only."""
+
+    name: str
+    selector: str | None = None
+    params: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class AblationFile:
+    """The YAML file (module docstring) with its defaults; :class:`AblationConfig` is it resolved and checked."""
+
+    kind: Kind
+    sequences: tuple[SequenceEntry, ...]
+    selectors: tuple[VariantEntry, ...] = ()
+    variants: tuple[VariantEntry, ...] = ()
+    seeds: tuple[int, ...] = (0,)
+    modes: tuple[Mode, ...] = ("stereo",)
+    frames: int | None = None
+    odometry: dict = field(default_factory=dict)
+    baseline: str | None = None
+    tolerance: int = BOUNDARY_TOLERANCE
+
+    def __post_init__(self):
+        if self.frames is not None and self.frames < 2:
+            raise InputError(f"frames: expected an integer >= 2 or null, got {self.frames!r}")
+        if self.tolerance < 0:
+            raise InputError(f"tolerance: expected an integer >= 0 (frames), got {self.tolerance!r}")
+
+
+
+# ------------------------------------------------------------------------------------------- the resolved grid
 
 @dataclass(frozen=True)
 class SequenceSpec:
@@ -71,17 +117,18 @@ class VariantSpec:
 
 @dataclass(frozen=True)
 class AblationConfig:
-    """The whole grid; see the module docstring for the YAML layout."""
+    """The whole grid, from :class:`AblationFile`: paths absolute, every entry checked; ``modes`` is empty for a
+    keyshot grid; ``source`` is the file."""
 
     kind: str
     sequences: tuple[SequenceSpec, ...]
     variants: tuple[VariantSpec, ...]
-    seeds: tuple[int, ...] = (0,)
-    modes: tuple[str, ...] = ("stereo",)
-    frames: int | None = None
-    odometry: dict = field(default_factory=dict)
-    baseline: str | None = None
-    tolerance: int = 5
+    seeds: tuple[int, ...]
+    modes: tuple[str, ...]
+    frames: int | None
+    odometry: dict
+    baseline: str | None
+    tolerance: int
     source: Path | None = None
 
 
@@ -110,25 +157,6 @@ def expand_cells(config: AblationConfig) -> list[Cell]:
 
 # ------------------------------------------------------------------------------------------------ loading
 
-def _project_roots(config_path: Path | None) -> list[Path]:
-    roots = [Path.cwd()]
-    if config_path is not None:
-        roots += [p for p in Path(config_path).resolve().parents if (p / "configs").is_dir()][:1]
-    roots.append(Path(__file__).resolve().parents[2])
-    return roots
-
-
-def resolve_path(path: str, config_path: Path | None) -> Path | None:
-    """``path`` made absolute (module docstring), or None when it exists nowhere."""
-    candidate = Path(path).expanduser()
-    if candidate.is_absolute():
-        return candidate if candidate.exists() else None
-    for root in _project_roots(config_path):
-        if (root / candidate).exists():
-            return (root / candidate).resolve()
-    return None
-
-
 def _absolute_params(params: dict, config_path: Path | None) -> dict:
     """String values that contain a ``/`` and name an existing path become absolute (nested mappings too)."""
     out = {}
@@ -136,7 +164,7 @@ def _absolute_params(params: dict, config_path: Path | None) -> dict:
         if isinstance(value, dict):
             value = _absolute_params(value, config_path)
         elif isinstance(value, str) and "/" in value:
-            value = str(resolve_path(value, config_path) or value)
+            value = str(project_path(value, config_path) or value)
         out[key] = value
     return out
 
@@ -156,17 +184,6 @@ def _name(value, where: str) -> str:
     if not isinstance(value, str) or not NAME_PATTERN.match(value):
         raise InputError(f"{where}: expected a name of letters, digits and . _ + - (it names files), got {value!r}")
     return value
-
-
-def _int_list(value, where: str, default: tuple[int, ...]) -> tuple[int, ...]:
-    if value is None:
-        return default
-    values = value if isinstance(value, list) else [value]
-    if not values or any(isinstance(v, bool) or not isinstance(v, int) for v in values):
-        raise InputError(f"{where}: expected a non-empty list of integers, got {value!r}")
-    if len(set(values)) != len(values):
-        raise InputError(f"{where}: repeated values in {value!r}")
-    return tuple(values)
 
 
 def synth_config_dict(spec: SequenceSpec, seed: int, frames: int | None) -> dict:
@@ -191,24 +208,17 @@ def _check_synthetic(spec: SequenceSpec, kind: str, modes: tuple[str, ...], wher
         raise InputError(f"{where} ({spec.path}): mode stereo-inertial needs the IMU (imu.enabled: true)")
 
 
-def _sequence(entry, index: int, kind: str, modes: tuple[str, ...], config_path: Path | None) -> SequenceSpec:
+def _sequence(entry: SequenceEntry, index: int, kind: str, modes: tuple[str, ...], config_path: Path | None
+              ) -> SequenceSpec:
     where = f"{config_path or 'ablation config'}: sequences[{index}]"
-    if isinstance(entry, str):
-        entry = {"path": entry}
-    if not isinstance(entry, dict) or "path" not in entry:
-        raise InputError(f"{where}: expected a path or a mapping with path (and name, synth), got {entry!r}")
-    unknown = sorted(set(entry) - {"path", "name", "synth"})
-    if unknown:
-        raise InputError(f"{where}: unknown key(s) {', '.join(unknown)}; known keys: path, name, synth")
-    path = resolve_path(str(entry["path"]), config_path)
+    path = project_path(entry.path, config_path)
     if path is None:
-        raise InputError(f"{where}: sequence {entry['path']} not found (neither a synthetic config nor a folder)")
+        raise InputError(f"{where}: sequence {entry.path} not found (neither a synthetic config nor a folder)")
     synthetic = path.is_file()
-    synth = entry.get("synth") or {}
-    if not isinstance(synth, dict) or (synth and not synthetic):
+    if not isinstance(entry.synth, dict) or (entry.synth and not synthetic):
         raise InputError(f"{where}: synth overrides must be a mapping, and only apply to a synthetic config")
-    name = _name(entry.get("name", path.stem if synthetic else path.name), f"{where}.name")
-    spec = SequenceSpec(name, path, synthetic, synth)
+    name = _name(entry.name or (path.stem if synthetic else path.name), f"{where}.name")
+    spec = SequenceSpec(name, path, synthetic, entry.synth)
     if synthetic:
         _check_synthetic(spec, kind, modes, where)
     elif not ((path / "mav0").is_dir() or path.name == "mav0"):
@@ -218,22 +228,16 @@ def _sequence(entry, index: int, kind: str, modes: tuple[str, ...], config_path:
     return spec
 
 
-def _variant(entry, index: int, kind: str, modes: tuple[str, ...], config_path: Path | None,
+def _variant(entry: VariantEntry, index: int, kind: str, modes: tuple[str, ...], config_path: Path | None,
              key: str) -> VariantSpec:
     where = f"{config_path or 'ablation config'}: {key}[{index}]"
-    if isinstance(entry, str):
-        entry = {"name": entry}
-    if not isinstance(entry, dict) or "name" not in entry:
-        raise InputError(f"{where}: expected a name or a mapping with name (and params), got {entry!r}")
-    known = {"name", "params"} | ({"selector"} if kind == "slam" else set())
-    unknown = sorted(set(entry) - known)
-    if unknown:
-        raise InputError(f"{where}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(sorted(known))}")
-    name = _name(entry["name"], f"{where}.name")
-    params = entry.get("params") or {}
-    if not isinstance(params, dict):
-        raise InputError(f"{where}.params: expected a mapping, got {params!r}")
-    params = _absolute_params(params, config_path)
+    if kind == "keyshot" and entry.selector is not None:
+        raise InputError(f"{where}: 'selector' applies to slam grids only (a keyshot variant is KeyShotConfig "
+                         "overrides under params)")
+    name = _name(entry.name, f"{where}.name")
+    if not isinstance(entry.params, dict):
+        raise InputError(f"{where}.params: expected a mapping, got {entry.params!r}")
+    params = _absolute_params(entry.params, config_path)
     if kind == "keyshot":
         from ..keyshot.config import KeyShotConfig
 
@@ -242,7 +246,7 @@ def _variant(entry, index: int, kind: str, modes: tuple[str, ...], config_path: 
     from ..selectors import make_selector
     from .odometry_run import selector_params_for_mode
 
-    selector = entry.get("selector", name)
+    selector = entry.selector or name
     for mode in modes:
         try:
             make_selector(selector, selector_params_for_mode(selector, params, mode))
@@ -259,58 +263,67 @@ def _unique(items, what: str, where: str):
     return tuple(items)
 
 
+def _as_written(data: dict) -> dict:
+    """``data`` in :class:`AblationFile`'s shape: null keys dropped (their default applies), a single seed as a
+    list, bare sequence paths and variant names as mappings."""
+    data = {key: value for key, value in data.items() if value is not None}
+    if "seeds" in data and not isinstance(data["seeds"], list):
+        data["seeds"] = [data["seeds"]]
+    for key, short in (("sequences", "path"), ("selectors", "name"), ("variants", "name")):
+        if isinstance(data.get(key), list):
+            data[key] = [{short: e} if isinstance(e, str) else e for e in data[key]]
+    return data
+
+
 def ablation_config_from_dict(data: dict, config_path: str | Path | None = None) -> AblationConfig:
     """Read and check an ablation grid from a mapping (module docstring); errors name the file and entry."""
     config_path = Path(config_path) if config_path is not None else None
     where = str(config_path or "ablation config")
-    unknown = sorted(set(data) - set(TOP_LEVEL_KEYS))
-    if unknown:
-        raise InputError(f"{where}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(TOP_LEVEL_KEYS)}")
-    kind = data.get("kind")
-    if kind not in KINDS:
-        raise InputError(f"{where}: kind: expected one of {', '.join(KINDS)}, got {kind!r}")
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: expected a mapping, got {type(data).__name__}")
+    if data.get("kind") is None:
+        raise InputError(f"{where}: kind: expected one of {', '.join(get_args(Kind))}, got None")
+    if data.get("sequences") is None:
+        raise InputError(f"{where}: sequences: expected a non-empty list")
+    f = from_dict(AblationFile, _as_written(data), where=where)
+    kind = f.kind
     list_key, other_key = ("selectors", "variants") if kind == "slam" else ("variants", "selectors")
-    if other_key in data:
+    if getattr(f, other_key):
         raise InputError(f"{where}: a {kind} grid lists its variants under {list_key!r}, not {other_key!r}")
     if kind == "keyshot":
         for key in ("modes", "odometry", "baseline"):
-            if key in data:
+            if data.get(key) is not None:
                 raise InputError(f"{where}: {key!r} applies to slam grids only")
-    modes = tuple(data.get("modes") or ("stereo",))
-    bad_modes = [m for m in modes if m not in MODES]
-    if bad_modes or len(set(modes)) != len(modes):
+    modes = f.modes or AblationFile.modes
+    if len(set(modes)) != len(modes):
         raise InputError(f"{where}: modes: expected distinct values of {', '.join(MODES)}, got {list(modes)}")
-    frames = data.get("frames")
-    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 2):
-        raise InputError(f"{where}: frames: expected an integer >= 2 or null, got {frames!r}")
-    tolerance = data.get("tolerance", 5)
-    if isinstance(tolerance, bool) or not isinstance(tolerance, int) or tolerance < 0:
-        raise InputError(f"{where}: tolerance: expected an integer >= 0 (frames), got {tolerance!r}")
-    odometry = data.get("odometry") or {}
+    if not f.seeds:
+        raise InputError(f"{where}: seeds: expected a non-empty list of integers, got []")
+    if len(set(f.seeds)) != len(f.seeds):
+        raise InputError(f"{where}: seeds: repeated values in {list(f.seeds)}")
     if kind == "slam":
-        if not isinstance(odometry, dict) or {"mode", "seed"} & set(odometry):
+        if not isinstance(f.odometry, dict) or {"mode", "seed"} & set(f.odometry):
             raise InputError(f"{where}: odometry: expected a mapping of OdometryConfig fields other than mode "
-                             f"and seed (each cell sets those), got {odometry!r}")
+                             f"and seed (each cell sets those), got {f.odometry!r}")
         for mode in modes:
-            from_dict(OdometryConfig, {**odometry, "mode": mode}, where=f"{where}: odometry")
-    entries = data.get("sequences")
-    if not isinstance(entries, list) or not entries:
+            from_dict(OdometryConfig, {**f.odometry, "mode": mode}, where=f"{where}: odometry")
+    if not f.sequences:
         raise InputError(f"{where}: sequences: expected a non-empty list")
-    sequences = _unique([_sequence(e, i, kind, modes, config_path) for i, e in enumerate(entries)], "sequence",
+    sequences = _unique([_sequence(e, i, kind, modes, config_path) for i, e in enumerate(f.sequences)], "sequence",
                         where)
-    entries = data.get(list_key)
-    if not isinstance(entries, list) or not entries:
+    entries = getattr(f, list_key)
+    if not entries:
         raise InputError(f"{where}: {list_key}: expected a non-empty list")
     variants = _unique([_variant(e, i, kind, modes, config_path, list_key) for i, e in enumerate(entries)],
                        "variant", where)
-    baseline = data.get("baseline")
+    baseline = f.baseline
     if baseline is not None and baseline not in [v.name for v in variants]:
         raise InputError(f"{where}: baseline {baseline!r} is not one of the {list_key}: "
                          f"{', '.join(v.name for v in variants)}")
     if baseline is None and kind == "slam":
         baseline = next((v.name for v in variants if v.selector == "orbslam3"), None)
-    return AblationConfig(kind, sequences, variants, _int_list(data.get("seeds"), f"{where}: seeds", (0,)),
-                          modes if kind == "slam" else (), frames, dict(odometry), baseline, tolerance,
+    return AblationConfig(kind, sequences, variants, f.seeds, modes if kind == "slam" else (), f.frames,
+                          dict(f.odometry), baseline, f.tolerance,
                           config_path.resolve() if config_path is not None else None)
 
 

@@ -34,6 +34,8 @@ from ..types import Trajectory
 
 Alignment = Literal["none", "se3", "sim3", "posyaw"]
 ALIGNMENTS = ("none", "se3", "sim3", "posyaw")
+MAX_DIFF_S = 0.01
+"""The largest time difference (s) of associated poses by default (evo's ``max_diff``)."""
 _MIN_POSES = {"none": 1, "se3": 3, "sim3": 3, "posyaw": 2}
 # A covariance singular value this small relative to the largest means the positions are collinear.
 _DEGENERATE_RATIO = 1e-12
@@ -89,7 +91,7 @@ class ErrorStats:
 
 # --------------------------------------------------------------------------------------------- association
 
-def associate(ref: Trajectory, est: Trajectory, max_diff_s: float = 0.01,
+def associate(ref: Trajectory, est: Trajectory, max_diff_s: float = MAX_DIFF_S,
               offset_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Match poses of ``ref`` and ``est`` by time, as evo's ``associate_trajectories`` (see module doc).
 
@@ -260,7 +262,7 @@ def transform_trajectory(traj: Trajectory, R: np.ndarray, t: np.ndarray, s: floa
     return Trajectory.from_poses(traj.t_ns.copy(), _transform_poses(traj.poses, R, t, s))
 
 
-def align_estimate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", max_diff_s: float = 0.01,
+def align_estimate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", max_diff_s: float = MAX_DIFF_S,
                    offset_s: float = 0.0) -> Trajectory:
     """The whole estimate aligned onto the reference, the alignment fitted on the associated poses."""
     ref_index, est_index = _associate_checked(ref, est, align, max_diff_s, offset_s)
@@ -270,7 +272,7 @@ def align_estimate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", m
 
 # ------------------------------------------------------------------------------------------------- metrics
 
-def ate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", max_diff_s: float = 0.01,
+def ate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", max_diff_s: float = MAX_DIFF_S,
         offset_s: float = 0.0) -> ErrorStats:
     """Absolute trajectory error (translation part of evo's APE) of ``est`` against ``ref``.
 
@@ -311,7 +313,7 @@ def ate_by_index(ref_poses: np.ndarray, est_poses: np.ndarray, align: Alignment 
 
 
 def rpe(ref: Trajectory, est: Trajectory, delta: float = 1, unit: Literal["frames", "m"] = "frames",
-        align: Alignment = "none", max_diff_s: float = 0.01, offset_s: float = 0.0,
+        align: Alignment = "none", max_diff_s: float = MAX_DIFF_S, offset_s: float = 0.0,
         pairs_from: Literal["ref", "est"] = "ref") -> ErrorStats:
     """Relative pose error, translation part, as ``evo_rpe -r trans_part --delta D --delta_unit f|m``.
 

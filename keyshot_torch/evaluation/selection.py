@@ -28,11 +28,12 @@ from pathlib import Path
 from typing import Iterable, Literal, Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from ..errors import FormatError, InputError
 
 BOUNDARY_RULES = ("views", "items", "segments")
+BOUNDARY_TOLERANCE = 5
+"""Frames a predicted segment boundary may be from a true one (the default of every boundary score)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,8 @@ def keyframe_tolerance_match(predicted: Iterable[int], true: Iterable[int], tole
 
     Duplicated frames count once. See the module docstring for the matching rule and empty sets.
     """
+    from scipy.optimize import linear_sum_assignment  # here: the CLI reads this module's defaults at start-up
+
     if tolerance < 0:
         raise InputError(f"tolerance: expected a number of frames >= 0, got {tolerance}")
     pred = _frames(predicted, "predicted")
@@ -84,7 +87,7 @@ def keyframe_tolerance_match(predicted: Iterable[int], true: Iterable[int], tole
 
 
 def boundary_scores(predicted_boundaries: Iterable[int], true_boundaries: Iterable[int],
-                    tolerance: int = 5) -> tuple[float, float, float]:
+                    tolerance: int = BOUNDARY_TOLERANCE) -> tuple[float, float, float]:
     """``(precision, recall, f1)`` of segment boundaries (start frames; frame 0 is ignored on both sides)."""
     score = keyframe_tolerance_match((b for b in predicted_boundaries if b != 0),
                                      (b for b in true_boundaries if b != 0), tolerance)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..config import save_config
+from ..config import project_path, save_config
 from ..errors import InputError
 from ..files import staged_directory
 from ..sources.euroc_writer import EurocWriter
@@ -55,19 +55,15 @@ class World:
 
 
 def resolve_data_path(path: str, config_path: str | Path | None) -> Path:
-    """A data path from a config: absolute, relative to the working directory, or to the project root
-    (the folder holding ``configs/``) of the config file."""
-    candidate = Path(path)
-    if candidate.is_absolute() or candidate.exists():
-        return candidate
-    if config_path is not None:
-        for parent in Path(config_path).resolve().parents:
-            if (parent / "configs").is_dir() and (parent / path).exists():
-                return parent / path
-    project_root = Path(__file__).resolve().parents[2]
-    if (project_root / path).exists():
-        return project_root / path
-    raise InputError(f"data file {path} not found (relative to the working directory or the project root)")
+    """A data path from a config, resolved by :func:`~keyshot_torch.config.project_path`.
+
+    Raises:
+        InputError: when it exists nowhere.
+    """
+    found = project_path(path, config_path)
+    if found is None:
+        raise InputError(f"data file {path} not found (relative to the working directory or the project root)")
+    return found
 
 
 def build_world(config: SynthConfig, config_path: str | Path | None = None) -> World:

@@ -9,7 +9,7 @@ import pytest
 from keyshot_torch.errors import InputError
 from keyshot_torch.selectors import (SELECTORS, AnyOf, IntervalConfig, IntervalSelector, Selector,
                                      describe_selectors, format_selectors, make_selector, register_selector,
-                                     run_selector)
+                                     run_selector, sensor_params)
 from keyshot_torch.selectors.base import keyframe, non_key
 from keyshot_torch.types import Decision
 
@@ -174,3 +174,23 @@ def test_register_selector_extends_the_registry(monkeypatch):
     assert [d.index for d in decisions if d.is_keyframe] == [0, 3, 6]
     with pytest.raises(InputError, match="already registered"):
         register_selector("every", Every, EveryConfig)
+
+
+@pytest.mark.parametrize("stereo, imu, sensor", [(True, False, "stereo"), (True, True, "imu_stereo"),
+                                                 (False, False, "monocular"), (False, True, "imu_monocular")])
+def test_sensor_params_fill_what_follows_the_sensors_and_keep_given_values(stereo, imu, sensor):
+    assert sensor_params("orbslam3", None, stereo=stereo, imu=imu) == {"sensor": sensor}
+    assert sensor_params("geometric", {"zone_count": 2}, stereo=stereo, imu=imu) == {"zone_count": 2, "imu": imu}
+    assert sensor_params("geometric", {"imu": not imu}, stereo=stereo, imu=imu) == {"imu": not imu}
+    assert sensor_params("interval", None, stereo=stereo, imu=imu) == {}
+
+
+def test_odometry_modes_and_capture_sources_fill_the_same_sensor_defaults():
+    from keyshot_torch.capture.session import analytic_params
+    from keyshot_torch.evaluation.odometry_run import selector_params_for_mode
+
+    for name in ("orbslam3", "geometric"):
+        for mode, imu in (("stereo", False), ("stereo-inertial", True)):
+            from_mode = selector_params_for_mode(name, None, mode)
+            assert from_mode == analytic_params(name, stereo=True, imu=imu)
+            make_selector(name, from_mode)

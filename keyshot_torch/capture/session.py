@@ -53,7 +53,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..keyshot.config import KeyShotConfig
-from ..selectors import make_selector
+from ..selectors import make_selector, sensor_params
 from ..selectors.base import Selector
 from ..selectors.learned import LearnedConfig, LearnedSelector
 from ..tracking.mono import MonoFrontEnd
@@ -91,15 +91,12 @@ def analytic_params(name: str, *, stereo: bool, imu: bool, fps: float | None = N
                     focal_px: float | None = None, rotation_cam_imu: np.ndarray | None = None,
                     params: dict | None = None) -> dict:
     """``params`` with the stream-dependent defaults filled in (never overriding a given value): ORB-SLAM3's
-    ``sensor`` and ``fps``, the geometric IMU trigger (on with an IMU, as the teacher was trained), VINS's
-    ``focal_px`` and gyro rotation, the key-shot and interval selectors' rate where it matters."""
-    params = dict(params or {})
-    if name == "orbslam3":
-        params.setdefault("sensor", ("imu_" if imu else "") + ("stereo" if stereo else "monocular"))
-        if fps:
-            params.setdefault("fps", max(1.0, float(fps)))
-    elif name == "geometric":
-        params.setdefault("imu", imu)
+    ``sensor`` and the geometric IMU trigger (on with an IMU, as the teacher was trained) by
+    :func:`~keyshot_torch.selectors.sensor_params`, then ORB-SLAM3's ``fps``, VINS's ``focal_px`` and gyro
+    rotation, the key-shot and interval selectors' rate where it matters."""
+    params = sensor_params(name, params, stereo=stereo, imu=imu)
+    if name == "orbslam3" and fps:
+        params.setdefault("fps", max(1.0, float(fps)))
     elif name == "vins":
         if focal_px:
             params.setdefault("focal_px", float(focal_px))

@@ -29,7 +29,7 @@ from ..files import staged_files
 from ..odometry import OdometryConfig, OdometryResult, StereoOdometry
 from ..odometry.backend import ImuModel
 from ..odometry.config import MODES
-from ..selectors import make_selector
+from ..selectors import make_selector, sensor_params
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..sources.keyframes_csv import write_keyframes_csv
 from ..sources.trajectory_io import write_tum
@@ -40,14 +40,9 @@ from .plots import plot_trajectories
 
 
 def selector_params_for_mode(selector_name: str, params: dict | None, mode: str) -> dict:
-    """``params`` with the mode-dependent defaults of the module docstring filled in (never overriding)."""
-    params = dict(params or {})
-    inertial = mode == "stereo-inertial"
-    if selector_name == "orbslam3":
-        params.setdefault("sensor", "imu_stereo" if inertial else "stereo")
-    elif selector_name == "geometric":
-        params.setdefault("imu", inertial)
-    return params
+    """``params`` with the mode-dependent defaults of the module docstring filled in (never overriding): a stereo
+    rig, with an IMU in stereo-inertial mode (:func:`~keyshot_torch.selectors.sensor_params`)."""
+    return sensor_params(selector_name, params, stereo=True, imu=mode == "stereo-inertial")
 
 
 def load_odometry_config(config_path: str | Path | None, mode: str) -> OdometryConfig:

@@ -51,6 +51,18 @@ def make_selector(name: str, config: dict | None = None) -> Selector:
     return selector_cls(from_dict(config_cls, config, where=f"selector {name}"))
 
 
+def sensor_params(name: str, params: dict | None, *, stereo: bool, imu: bool) -> dict:
+    """``params`` of selector ``name`` with the values that follow the sensors filled in where they are unset:
+    ORB-SLAM3's ``sensor`` (``stereo`` or ``monocular``, ``imu_`` first with an IMU) and the geometric selector's
+    IMU trigger (on with an IMU). The odometry's mode and a capture's source both come through here."""
+    params = dict(params or {})
+    if name == OrbSlam3Selector.name:
+        params.setdefault("sensor", ("imu_" if imu else "") + ("stereo" if stereo else "monocular"))
+    elif name == GeometricSelector.name:
+        params.setdefault("imu", imu)
+    return params
+
+
 def describe_selectors() -> list[dict]:
     """One entry per registered selector: ``name``, ``summary`` (first docstring line), ``parameters`` (a list
     of ``{"name", "type", "default"}``) and ``latency`` (frames, with the default parameters)."""
@@ -87,5 +99,5 @@ __all__ = [
     "AnyOf", "GeometricConfig", "GeometricSelector", "ImuSelector", "ImuTriggerConfig", "IntervalConfig",
     "IntervalSelector", "OrbSlam3Config", "OrbSlam3Selector", "SELECTORS", "Selector", "VinsConfig",
     "VinsSelector", "describe_selectors", "format_selectors", "make_selector", "register_selector",
-    "run_selector",
+    "run_selector", "sensor_params",
 ]

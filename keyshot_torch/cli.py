@@ -150,6 +150,16 @@ def _print_summary(summary: dict, file=None) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from training.config import DEFAULT_CONFIG as TRAIN_CONFIG
+
+    from .evaluation.ablation_backends import PARALLEL_BACKENDS
+    from .evaluation.ate import ALIGNMENTS, MAX_DIFF_S
+    from .evaluation.selection import BOUNDARY_TOLERANCE
+    from .odometry.config import MODES, OdometryConfig
+    from .reconstruction.run import TUM_FRAMES
+    from .selectors.learned import LearnedConfig
+    from .selectors.run import FRONT_ENDS
+
     parser = argparse.ArgumentParser(
         prog="keyshot",
         description="Key-frame selection for hand-held video and visual-inertial SLAM.",
@@ -194,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
             "PySceneDetect and uniform sampling.")
     p.add_argument("pairs", type=Path, nargs="+", metavar="RUN_DIR LABELS",
                    help="one or more pairs of a run folder and its labels.json (several pairs add a mean table)")
-    p.add_argument("--tolerance", type=int, default=5, help="boundary tolerance in frames")
+    p.add_argument("--tolerance", type=int, default=BOUNDARY_TOLERANCE, help="boundary tolerance in frames")
     p.add_argument("--no-baselines", action="store_true", help="skip PySceneDetect and uniform sampling")
 
     p = add("selectors", cmd_selectors, "List the registered key-frame selectors with their parameters and defaults.")
@@ -204,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("sequence", type=Path, metavar="SEQUENCE", help="a synthetic world folder or a EuRoC folder")
     p.add_argument("--selector", required=True, help="selector name (see `keyshot selectors`)")
     p.add_argument("--config", type=Path, default=None, help="YAML mapping of the selector's parameters")
-    p.add_argument("--front-end", choices=("oracle", "stereo"), default="oracle",
+    p.add_argument("--front-end", choices=FRONT_ENDS, default="oracle",
                    help="oracle: ground truth of a synthetic world; stereo: the real stereo tracker")
     p.add_argument("--out", type=Path, default=None, help="output folder (nothing is written without it)")
 
@@ -213,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("sequence", type=Path, metavar="SEQUENCE", help="a stereo EuRoC or synthetic world folder")
     p.add_argument("--selector", required=True, help="selector name (see `keyshot selectors`)")
     p.add_argument("--selector-config", type=Path, default=None, help="YAML mapping of the selector's parameters")
-    p.add_argument("--mode", choices=("stereo", "stereo-inertial"), default="stereo")
+    p.add_argument("--mode", choices=MODES, default=OdometryConfig.mode)
     p.add_argument("--config", type=Path, default=None, help="YAML of OdometryConfig")
     p.add_argument("--frames", type=int, default=None, help="only the first N frames")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -222,9 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
             "or a EuRoC folder's ground truth), with evo's definitions.")
     p.add_argument("ref", type=Path, metavar="REF", help="reference trajectory")
     p.add_argument("est", type=Path, metavar="EST", help="estimated trajectory")
-    p.add_argument("--align", choices=("se3", "sim3", "posyaw", "none"), default="se3",
+    p.add_argument("--align", choices=ALIGNMENTS, default="se3",
                    help="Umeyama alignment of EST onto REF (posyaw: yaw about gravity + translation)")
-    p.add_argument("--max-diff", type=float, default=0.01,
+    p.add_argument("--max-diff", type=float, default=MAX_DIFF_S,
                    help="largest timestamp difference (s) of associated poses; KITTI rows pair by index")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG: top view and error over time")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -237,21 +247,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keyframes.csv (t_ns,frame_index,reason) from `keyshot select`/`odometry`; "
                         "default: every keyframe_every-th frame of the config")
     p.add_argument("--poses", type=Path, default=None, help="TUM trajectory of the key-frame poses")
-    p.add_argument("--tum-frame", choices=("body", "cam0"), default="body",
+    p.add_argument("--tum-frame", choices=TUM_FRAMES, default="body",
                    help="which frame the --poses file describes")
     p.add_argument("--ground-truth", action="store_true", help="use the sequence's ground-truth poses")
     p.add_argument("--config", type=Path, default=None, help="YAML of ReconstructionConfig")
 
     p = add("train", cmd_train, "Train the learned key-frame policy (Lightning, CPU by default) with the "
             "geometric selector as teacher; writes a checkpoint, a CSV log and learning curves.")
-    p.add_argument("--config", type=Path, default=Path("configs/train/policy.yaml"), help="training YAML")
+    p.add_argument("--config", type=Path, default=TRAIN_CONFIG, help="training YAML")
     p.add_argument("--out", type=Path, required=True, help="run folder (replaced if it exists)")
 
     p = add("export", cmd_export, "Export a trained policy to ONNX with its metadata and check onnxruntime "
             "against torch.")
     p.add_argument("checkpoint", type=Path, metavar="CHECKPOINT", help="the training run's checkpoint")
     p.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
-    p.add_argument("--threshold", type=float, default=0.5, help="key-frame probability threshold")
+    p.add_argument("--threshold", type=float, default=LearnedConfig.threshold,
+                   help="key-frame probability threshold")
 
     p = add("capture", cmd_capture, "Replay a video, image folder or EuRoC folder as a live capture: the key-shot "
             "pipeline, the learned policy (onnxruntime) and an analytic selector side by side; prints events as "
@@ -268,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
             "odometry or the key-shot scoring; resumable; writes results.csv, results.md and plots.")
     p.add_argument("--config", type=Path, required=True, help="ablation YAML (see configs/ablation/)")
     p.add_argument("--out", type=Path, required=True, help="run folder; finished cells in it are not recomputed")
-    p.add_argument("--backend", choices=("local", "ray"), default="local",
+    p.add_argument("--backend", choices=PARALLEL_BACKENDS, default="local",
                    help="local worker processes, or Ray (the optional 'ray' extra)")
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: min(2, CPU count))")
     p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)")

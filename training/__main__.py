@@ -8,6 +8,7 @@ import yaml
 
 from keyshot_torch.errors import InputError, KeyshotError
 
+from .config import DEFAULT_CONFIG
 from .run import train_command
 
 
@@ -25,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m training", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                                      description="Train the learned key-frame policy (Lightning, on CPU) against the "
                                                  "geometric teacher, with DAgger; score it on held-out sequences.")
-    parser.add_argument("--config", default="configs/train/policy.yaml", help="training config (YAML)")
+    parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="training config (YAML)")
     parser.add_argument("--out", required=True, help="output folder (replaced if it exists)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set dagger.rounds=0 (repeatable)")

@@ -8,12 +8,18 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from pathlib import Path
+
 import yaml
 
 from keyshot_torch.config import to_dict
 from keyshot_torch.errors import InputError
 from keyshot_torch.selectors.geometric import GeometricConfig
 from keyshot_torch.selectors.learned import LearnedConfig
+
+
+DEFAULT_CONFIG = Path("configs/train/policy.yaml")
+"""The training recipe ``keyshot train`` and ``python -m training`` read unless told otherwise."""
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,9 @@ from typing import Callable, Iterator, Sequence
 
 from ..errors import InputError
 
-BACKENDS = ("local", "ray", "serial")
+PARALLEL_BACKENDS = ("local", "ray")
+"""The backends that run tasks side by side (those ``keyshot ablate --backend`` offers)."""
+BACKENDS = PARALLEL_BACKENDS + ("serial",)
 MAX_POOL_BREAKS = 2
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -21,6 +22,10 @@ from ..types import Trajectory
 from .config import ReconstructionConfig
 from .dense import compute_disparity, points_from_disparity
 from .voxel import VoxelMap
+
+TumFrame = Literal["body", "cam0"]
+TUM_FRAMES = ("body", "cam0")
+"""The frames a TUM pose file may describe: the body (``T_world_body``) or cam0 (``T_world_cam0``)."""
 
 
 def poses_at(trajectory: Trajectory, t_ns: np.ndarray, tolerance_ns: int,
@@ -52,14 +57,14 @@ def poses_at(trajectory: Trajectory, t_ns: np.ndarray, tolerance_ns: int,
 
 
 def keyframe_poses(sequence: EurocSequence, keyframes: list[tuple[int, int]], poses_tum, ground_truth: bool,
-                    tum_frame: str, config: ReconstructionConfig, T_body_rect: np.ndarray
+                    tum_frame: TumFrame, config: ReconstructionConfig, T_body_rect: np.ndarray
                     ) -> tuple[np.ndarray, str]:
     """``T_world_rect`` ``(K, 4, 4)`` of the key-frames and a description of where the poses came from."""
     if poses_tum is not None and ground_truth:
         raise InputError("poses: give either a TUM pose file or ground_truth, not both")
     if poses_tum is not None:
-        if tum_frame not in ("body", "cam0"):
-            raise InputError(f"tum_frame: expected 'body' or 'cam0', got {tum_frame!r}")
+        if tum_frame not in TUM_FRAMES:
+            raise InputError(f"tum_frame: expected {' or '.join(map(repr, TUM_FRAMES))}, got {tum_frame!r}")
         source, trajectory = Path(poses_tum), read_trajectory(poses_tum, format="tum")
         T_cam0_rect = np.linalg.inv(sequence.cam0.T_body_cam) @ T_body_rect
         T_frame_rect = T_body_rect if tum_frame == "body" else T_cam0_rect

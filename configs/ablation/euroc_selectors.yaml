@@ -29,6 +29,5 @@ selectors:
     params: {imu: true}
   - name: orbslam3
   - name: vins
-  - name: interval
-    params: {every_frames: 10}
+  - name: interval           # every 10th frame, its default
 baseline: orbslam3

@@ -5,9 +5,8 @@
 # stereo mode), so in stereo mode `no-imu` equals `full`.
 # Same synthetic EuRoC-trajectory worlds and frame limit as euroc_selectors.yaml (generated again into this
 # run folder's cache), one seed: 2 x 2 x 9 = 36 cells, about 20-30
-# minutes on 2 shared cores.
+# minutes on 2 shared cores (seeds [0] is the default).
 kind: slam
-seeds: [0]
 modes: [stereo, stereo-inertial]
 frames: 300
 sequences:

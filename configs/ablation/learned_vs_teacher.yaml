@@ -21,7 +21,7 @@ sequences:
       euroc: {start_s: 5.0, duration_s: 16.0}
 selectors:
   - name: learned
-    params: {policy: out/policy/policy.onnx, runtime: onnx}
+    params: {policy: out/policy/policy.onnx}   # run by onnxruntime (the default runtime)
   - name: teacher
     selector: geometric
     params: {imu: true}

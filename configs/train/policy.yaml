@@ -1,4 +1,6 @@
-# Training of the learned key-frame policy (python -m training / keyshot train). Defaults: training/config.py.
+# Training of the learned key-frame policy (python -m training / keyshot train). Only what differs from the
+# defaults of training/config.py is written here (seed, threads, model size, optimiser, DAgger, trainer and
+# evaluation settings are those defaults; `teacher: {imu: false}` would train against the visual criteria only).
 # The teacher is the geometric selector (IND zones, balance, IMU trigger) on oracle observations of synthetic
 # worlds; the student sees only 2D tracks and the IMU. Splits use disjoint seeds (unseen scenes and hand-held
 # scripts); the MH_01 test window (120-180 s) is a part of the flight that training never sees, the V1_01 one
@@ -7,9 +9,6 @@
 # hand-held scripts: trained without them the student missed them (no key-frame in the last 12 s of a V1_01 world).
 # Four V1_01 and three MH_01 seeds (twice the EuRoC-trajectory data of a first recipe) lifted the held-out
 # key-frame F1 from 0.81 to 0.855; see the learned-policy issue notes for the ATE through the odometry.
-seed: 0
-threads: 1
-teacher: {}              # GeometricConfig defaults; `teacher: {imu: false}` trains against the visual criteria only
 data:
   train:
     - {synth: configs/synth/handheld.yaml, seeds: [1, 2, 3, 4, 5, 6, 7, 8]}
@@ -23,20 +22,3 @@ data:
     - {synth: configs/synth/handheld.yaml, seeds: [100, 101, 102, 103]}
     - {synth: configs/synth/euroc_mh01.yaml, seeds: [100, 101], start_s: [120.0], duration_s: 60.0}
     - {synth: configs/synth/euroc_v101.yaml, seeds: [100, 101], start_s: [100.0], duration_s: 40.0}
-  depth_scale: 4
-  test_depth_scale: 1
-  cache_dir: out/policy_cache
-  batch_size: 64
-model: {hidden_size: 32, head_size: 32}
-optim: {lr: 0.003, weight_decay: 0.0001, pos_weight: null, pos_weight_power: 0.5}
-dagger: {rounds: 2, first_epoch: 15, every_epochs: 5, threshold: 0.5}
-trainer:
-  accelerator: cpu
-  devices: 1
-  strategy: auto
-  precision: 32-true
-  max_epochs: 25
-  log_every_n_steps: 5
-  gradient_clip_val: 1.0
-  deterministic: true
-evaluation: {tolerance: 2, threshold: 0.5}

@@ -13,7 +13,7 @@ import pytest
 
 from keyshot_torch.config import from_dict, load_config, load_yaml, project_path, to_dict
 from keyshot_torch.errors import InputError
-from keyshot_torch.evaluation.ablation_config import AblationFile, _as_written, deep_merge
+from keyshot_torch.evaluation.ablation_config import AblationFile, deep_merge, read_ablation_file
 from keyshot_torch.keyshot.config import KeyShotConfig
 from keyshot_torch.odometry.config import OdometryConfig
 from keyshot_torch.selectors import SELECTORS, sensor_params
@@ -31,7 +31,7 @@ def _ablation_parts(path: Path) -> tuple[AblationFile, list[tuple[str, type, dic
     """The file as :class:`AblationFile` and every mapping inside it that another dataclass reads:
     ``(where, class, mapping)``."""
     where = path.name
-    grid = from_dict(AblationFile, _as_written(load_yaml(path)), where=where)
+    grid = read_ablation_file(load_yaml(path), where)
     parts = []
     for i, entry in enumerate(grid.sequences):
         base = project_path(entry.path, path)
@@ -99,9 +99,11 @@ def test_shipped_configs_state_only_what_differs_from_the_defaults(path):
         found = restated(data, TrainConfig())
     else:
         grid, parts = _ablation_parts(path)
-        defaults = {f.name: f.default for f in dataclasses.fields(AblationFile) if f.default is not dataclasses.MISSING}
-        found = [key for key, value in _as_written(data).items()
-                 if key in defaults and value == to_dict(defaults[key])]
+        defaults = {f.name: f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
+                    for f in dataclasses.fields(AblationFile)
+                    if (f.default, f.default_factory) != (dataclasses.MISSING, dataclasses.MISSING)}
+        written = {key: data[key] for key in data if data[key] is not None}
+        found = [key for key, value in written.items() if key in defaults and value == to_dict(defaults[key])]
         for where, cls, params in parts:
             if cls is SynthConfig or cls is OdometryConfig:
                 continue  # overrides of another file, and the cell's mode

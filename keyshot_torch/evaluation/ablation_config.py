@@ -275,6 +275,11 @@ def _as_written(data: dict) -> dict:
     return data
 
 
+def read_ablation_file(data: dict, where: str = "ablation config") -> AblationFile:
+    """The mapping of an ablation YAML file as :class:`AblationFile` (types and keys checked, nothing resolved)."""
+    return from_dict(AblationFile, _as_written(data), where=where)
+
+
 def ablation_config_from_dict(data: dict, config_path: str | Path | None = None) -> AblationConfig:
     """Read and check an ablation grid from a mapping (module docstring); errors name the file and entry."""
     config_path = Path(config_path) if config_path is not None else None
@@ -285,7 +290,7 @@ def ablation_config_from_dict(data: dict, config_path: str | Path | None = None)
         raise InputError(f"{where}: kind: expected one of {', '.join(get_args(Kind))}, got None")
     if data.get("sequences") is None:
         raise InputError(f"{where}: sequences: expected a non-empty list")
-    f = from_dict(AblationFile, _as_written(data), where=where)
+    f = read_ablation_file(data, where)
     kind = f.kind
     list_key, other_key = ("selectors", "variants") if kind == "slam" else ("variants", "selectors")
     if getattr(f, other_key):

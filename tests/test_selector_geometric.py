@@ -16,6 +16,7 @@ from selector_worlds import (ImuModel, id_frame, jolt_offset, make_sequence, orb
                              rotate_about, still_path, sway_offset, with_offset)
 
 FPS = 20.0
+ZONES = {"zone_width_deg": 10.0, "zone_count": 4, "azimuth_quadrants": False}  # the published zones
 
 
 def keyframes(decisions):
@@ -33,22 +34,24 @@ def camera_at(angle_deg, azimuth_deg=0.0, distance=2.0):
 @pytest.mark.parametrize("angle, zone", [(0, 0), (9.9, 0), (10.1, 1), (25, 2), (39.9, 3), (40.1, 4), (89, 4),
                                          (120, 4)])
 def test_zone_of_a_viewing_angle(angle, zone):
-    zones = ind_zones(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), camera_at(angle))
+    zones = ind_zones(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), camera_at(angle), **ZONES)
     assert zones.tolist() == [zone]
 
 
 def test_zone_width_and_count_are_parameters():
     centre = camera_at(25)
     normal = np.array([[0.0, 0.0, 3.0]])  # not unit: normalised inside
-    assert ind_zones(np.zeros((1, 3)), normal, centre, zone_width_deg=15, zone_count=2).tolist() == [1]
-    assert ind_zones(np.zeros((1, 3)), normal, centre, zone_width_deg=5, zone_count=3).tolist() == [3]
+    assert ind_zones(np.zeros((1, 3)), normal, centre, zone_width_deg=15, zone_count=2,
+                     azimuth_quadrants=False).tolist() == [1]
+    assert ind_zones(np.zeros((1, 3)), normal, centre, zone_width_deg=5, zone_count=3,
+                     azimuth_quadrants=False).tolist() == [3]
 
 
 @pytest.mark.parametrize("quadrants", [False, True])
 def test_unusable_points_get_zone_minus_one(quadrants):
     positions = np.array([[0, 0, 0], [np.nan, 0, 0], [0, 0, 0], [0, 0, 2.0], [0, 0, 0]])
     normals = np.array([[0, 0, 1], [0, 0, 1], [0, 0, 0], [0, 0, 1.0], [np.inf, 0, 1]])
-    zones = ind_zones(positions, normals, np.array([0, 0, 2.0]), azimuth_quadrants=quadrants)
+    zones = ind_zones(positions, normals, np.array([0, 0, 2.0]), **{**ZONES, "azimuth_quadrants": quadrants})
     assert zones[1:].tolist() == [-1, -1, -1, -1] and zones[0] >= 0
 
 
@@ -66,10 +69,11 @@ def test_tangent_basis_is_right_handed_and_orthonormal():
 
 def test_azimuth_quadrants_split_a_ring():
     normal = np.array([[0.0, 0.0, 1.0]])  # tangent basis e1 = x, e2 = y
-    zones = [ind_zones(np.zeros((1, 3)), normal, camera_at(25, az), azimuth_quadrants=True)[0]
+    quadrants = {**ZONES, "azimuth_quadrants": True}
+    zones = [ind_zones(np.zeros((1, 3)), normal, camera_at(25, az), **quadrants)[0]
              for az in (10, 100, 190, 280)]
     assert zones == [4 * 2 + 2, 4 * 2 + 3, 4 * 2 + 0, 4 * 2 + 1]
-    assert ind_zones(np.zeros((1, 3)), normal, camera_at(60), azimuth_quadrants=True).tolist() == [16]
+    assert ind_zones(np.zeros((1, 3)), normal, camera_at(60), **quadrants).tolist() == [16]
 
 
 def test_grid_cells_and_balance_distance():

@@ -35,7 +35,7 @@ from keyshot_torch.synth.render import Renderer, visible_landmarks
 from keyshot_torch.synth.scene import sample_landmarks
 from keyshot_torch.types import Camera, FrameObservation, ImuSamples
 
-from .config import SequenceSet, TrainConfig, config_hash
+from .config import DataConfig, SequenceSet, TrainConfig, config_hash
 from .labels import segments, teacher_forced_features, teacher_keyframes
 
 DATA_VERSION = 1
@@ -102,8 +102,8 @@ def _low_resolution(camera: Camera, scale: int) -> Camera:
                   T_body_cam=camera.T_body_cam, rate_hz=camera.rate_hz)
 
 
-def simulate_sequence(name: str, synth: SynthConfig, depth_scale: int = 4, config_path: str | Path | None = None
-                      ) -> SequenceData:
+def simulate_sequence(name: str, synth: SynthConfig, depth_scale: int = DataConfig.depth_scale,
+                      config_path: str | Path | None = None) -> SequenceData:
     """The oracle's view of the world of ``synth`` without rendering images (module docstring)."""
     world = build_world(synth, config_path)
     rng_landmarks, _, rng_imu = (np.random.default_rng(s) for s in np.random.SeedSequence([synth.seed, 1]).spawn(3))

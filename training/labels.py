@@ -52,6 +52,8 @@ from keyshot_torch.selectors.learned import LearnedConfig, LearnedSelector
 from keyshot_torch.stream import drive
 from keyshot_torch.types import FrameObservation, ImuSamples
 
+from .config import EvaluationConfig
+
 
 def teacher_keyframes(observations: Sequence[FrameObservation], config: GeometricConfig
                       ) -> tuple[np.ndarray, list[str | None]]:
@@ -190,7 +192,8 @@ def dagger_labels(observations: Sequence[FrameObservation], keyframes: np.ndarra
     return labels
 
 
-def keyframe_scores(predicted: np.ndarray, teacher: np.ndarray, tolerance: int = 2) -> dict[str, float]:
+def keyframe_scores(predicted: np.ndarray, teacher: np.ndarray, tolerance: int = EvaluationConfig.tolerance
+                    ) -> dict[str, float]:
     """F1, precision and recall of one-to-one matching within ``tolerance`` frames, the matched pairs and the
     key-frame counts; frame 0 (a key-frame for every selector) is left out."""
     pred, true = np.flatnonzero(predicted[1:]) + 1, np.flatnonzero(teacher[1:]) + 1

@@ -35,7 +35,7 @@ from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import save_bundle
 from keyshot_torch.files import staged_directory
 
-from .config import TrainConfig, config_hash
+from .config import EvaluationConfig, TrainConfig, config_hash
 from .datamodule import LabelledSequence, PolicyDataModule, segment_examples
 from .labels import dagger_labels, keyframe_scores, rollout
 from .module import PolicyModule
@@ -125,8 +125,9 @@ class DaggerCallback(L.Callback):
         self.history.append(entry)
 
 
-def plot_learning_curve(metrics_csv: Path, out_png: Path) -> None:
-    """Losses (left axis) and F1 scores (right axis) per epoch from the CSVLogger file."""
+def plot_learning_curve(metrics_csv: Path, out_png: Path, tolerance: int = EvaluationConfig.tolerance) -> None:
+    """Losses (left axis) and F1 scores (right axis) per epoch from the CSVLogger file; ``tolerance`` (frames) is the
+    roll-out scores'."""
     import csv
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib only when a curve is drawn
@@ -147,7 +148,7 @@ def plot_learning_curve(metrics_csv: Path, out_png: Path) -> None:
     ax.set_ylabel("weighted BCE")
     right = ax.twinx()
     for key, style, label in (("val/f1", "g:", "val/f1 (per frame, teacher's key-frames)"),
-                              ("val/keyframe_f1", "go-", "val/keyframe_f1 (roll-out, 2-frame tolerance)")):
+                              ("val/keyframe_f1", "go-", f"val/keyframe_f1 (roll-out, {tolerance}-frame tolerance)")):
         right.plot(*series(key), style, label=label)
     right.set_ylabel("F1")
     right.set_ylim(0, 1.02)
@@ -198,7 +199,7 @@ def train(config: TrainConfig, out_dir: Path, progress: bool = True) -> dict:
     if features:
         np.savez_compressed(out_dir / "parity_features.npz", features=features[0],
                             sequence=np.array(datamodule.sequences["test"][0].name))
-    plot_learning_curve(Path(logger.log_dir) / "metrics.csv", out_dir / "learning_curve.png")
+    plot_learning_curve(Path(logger.log_dir) / "metrics.csv", out_dir / "learning_curve.png", evaluation.tolerance)
     save_config(config, out_dir / "train_config.yaml")
     metrics = {
         "config_hash": digest,

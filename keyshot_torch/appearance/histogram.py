@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import ShapeError
+from .config import AppearanceConfig
 
 Grid = tuple[int, int]
 
@@ -84,8 +85,8 @@ def _hard_bin(image: Tensor, bins: int) -> Tensor:
     return (image.detach().flatten(1) * bins).floor_().clamp_(0, bins - 1).int()
 
 
-def grid_soft_histogram(image: Tensor, grid: Grid = (32, 24), bins: int = 16, mask: Tensor | None = None,
-                        kernel_width: float = 1.0) -> Tensor:
+def grid_soft_histogram(image: Tensor, grid: Grid = AppearanceConfig.grid, bins: int = AppearanceConfig.bins,
+                        mask: Tensor | None = None, kernel_width: float = AppearanceConfig.kernel_width) -> Tensor:
     r"""Differentiable per-cell gray-value histograms, normalised to sum 1 per cell.
 
     Each pixel's mass (its mask value, or 1) is split between the two bins nearest to its value by the
@@ -142,7 +143,7 @@ def grid_soft_histogram(image: Tensor, grid: Grid = (32, 24), bins: int = 16, ma
 
 
 @torch.no_grad()
-def grid_hard_histogram(image: Tensor, grid: Grid = (32, 24), bins: int = 16,
+def grid_hard_histogram(image: Tensor, grid: Grid = AppearanceConfig.grid, bins: int = AppearanceConfig.bins,
                         mask: Tensor | None = None) -> Tensor:
     r"""Fast, non-differentiable per-cell histograms with hard binning ``floor(v * bins)``.
 
@@ -182,8 +183,8 @@ def histogram_intersection(hist1: Tensor, hist2: Tensor) -> Tensor:
 
 
 def grid_similarity(current: Tensor, previous_warped: Tensor, mask: Tensor | None = None,
-                    grid: Grid = (32, 24), bins: int = 16, kernel_width: float = 1.0,
-                    soft: bool = True) -> Tensor:
+                    grid: Grid = AppearanceConfig.grid, bins: int = AppearanceConfig.bins,
+                    kernel_width: float = AppearanceConfig.kernel_width, soft: bool = True) -> Tensor:
     r"""Per-cell similarity of the current frame and the previous frame warped onto it.
 
     Both histograms count only the pixels the mask marks valid (e.g. the ``valid_mask`` of
@@ -216,7 +217,8 @@ class GridHistogram(nn.Module):
         - output: :math:`(B, rows, columns, bins)`
     """
 
-    def __init__(self, grid: Grid = (32, 24), bins: int = 16, kernel_width: float = 1.0, soft: bool = True):
+    def __init__(self, grid: Grid = AppearanceConfig.grid, bins: int = AppearanceConfig.bins,
+                 kernel_width: float = AppearanceConfig.kernel_width, soft: bool = True):
         super().__init__()
         self.grid, self.bins, self.kernel_width, self.soft = tuple(grid), bins, kernel_width, soft
 
@@ -249,7 +251,8 @@ class GridSimilarity(nn.Module):
         - output: :math:`(B, rows, columns)`
     """
 
-    def __init__(self, grid: Grid = (32, 24), bins: int = 16, kernel_width: float = 1.0, soft: bool = True):
+    def __init__(self, grid: Grid = AppearanceConfig.grid, bins: int = AppearanceConfig.bins,
+                 kernel_width: float = AppearanceConfig.kernel_width, soft: bool = True):
         super().__init__()
         self.grid, self.bins, self.kernel_width, self.soft = tuple(grid), bins, kernel_width, soft
 

@@ -110,7 +110,8 @@ class WarpedCellSimilarity:
         grid: ``(columns, rows)``; size: ``(width, height)`` of the frames; bins; mask_threshold.
     """
 
-    def __init__(self, grid: tuple[int, int], size: tuple[int, int], bins: int, mask_threshold: float = 0.5):
+    def __init__(self, grid: tuple[int, int], size: tuple[int, int], bins: int,
+                 mask_threshold: float = KeyShotConfig.mask_threshold):
         self.cells = CellHistograms(tuple(grid), tuple(size), bins)
         self.mask_threshold = float(mask_threshold)
         self._ones = np.ones((size[1], size[0]), np.float32)
@@ -128,7 +129,7 @@ class WarpedCellSimilarity:
 
 
 def warped_cell_similarity(previous: np.ndarray, current, matrix: np.ndarray, grid: tuple[int, int], bins: int,
-                           mask_threshold: float = 0.5) -> np.ndarray:
+                           mask_threshold: float = KeyShotConfig.mask_threshold) -> np.ndarray:
     """One-off form of :class:`WarpedCellSimilarity`.
 
     Shape:

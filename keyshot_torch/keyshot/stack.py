@@ -29,6 +29,7 @@ from collections import deque
 import numpy as np
 
 from ..errors import InputError, ShapeError
+from .config import KeyShotConfig
 
 Grid = tuple[int, int]
 Size = tuple[int, int]
@@ -151,7 +152,7 @@ def gaussian_weights(delta: int, sigma: float) -> np.ndarray:
 
 
 def accumulate(similarities: np.ndarray, cells: np.ndarray, weights: np.ndarray, centre: int,
-               measured: np.ndarray | None = None, break_below: float = 0.5) -> np.ndarray:
+               measured: np.ndarray | None = None, break_below: float = KeyShotConfig.track_break) -> np.ndarray:
     """Weighted mean of the similarities along the tracks; a lost scene point counts 0.
 
     A track is followed outwards from the centre frame until the scene point is lost: its position leaves
@@ -209,7 +210,8 @@ class SpaceTimeStack:
     map by the inverse of the motion into the new centre).
     """
 
-    def __init__(self, grid: Grid, size: Size, delta: int, sigma: float, break_below: float = 0.5):
+    def __init__(self, grid: Grid, size: Size, delta: int, sigma: float,
+                 break_below: float = KeyShotConfig.track_break):
         self.grid = tuple(grid)
         self.break_below = float(break_below)
         self.size = tuple(size)
@@ -284,7 +286,8 @@ class SpaceTimeStack:
 
 
 def integrate_stack(similarities: np.ndarray, motions: np.ndarray, size: Size, delta: int, sigma: float,
-                    measured: np.ndarray | None = None, break_below: float = 0.5) -> np.ndarray:
+                    measured: np.ndarray | None = None, break_below: float = KeyShotConfig.track_break
+                    ) -> np.ndarray:
     """Batch form of :class:`SpaceTimeStack`: the accumulated similarity of every frame.
 
     Shape: similarities ``(N, rows, columns)``, motions ``(N, 2, 3)``, measured ``(N,)`` (None: all) ->

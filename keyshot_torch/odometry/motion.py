@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from ..errors import ShapeError
+from .config import OdometryConfig
 
 
 @dataclass(frozen=True)
@@ -77,8 +78,9 @@ def rigid_transform(source_xyz: np.ndarray, target_xyz: np.ndarray,
 
 
 def rigid_motion_ransac(source_xyz: np.ndarray, target_xyz: np.ndarray, tolerance_m: float | np.ndarray,
-                        rng: np.random.Generator, iterations: int = 200, confidence: float = 0.999,
-                        min_inliers: int = 3) -> RigidMotion | None:
+                        rng: np.random.Generator, iterations: int = OdometryConfig.rigid_iterations,
+                        confidence: float = OdometryConfig.ransac_confidence, min_inliers: int = 3
+                        ) -> RigidMotion | None:
     """Robust :func:`rigid_transform`: pair i is an inlier when ``|target_i - (R source_i + t)| <= tol_i``.
 
     Each iteration fits 3 random pairs (skipping nearly collinear samples); the hypothesis with the most
@@ -133,7 +135,7 @@ def rigid_motion_ransac(source_xyz: np.ndarray, target_xyz: np.ndarray, toleranc
 
 
 def essential_inliers(normalized_a: np.ndarray, normalized_b: np.ndarray, threshold: float,
-                      confidence: float = 0.999) -> np.ndarray:
+                      confidence: float = OdometryConfig.ransac_confidence) -> np.ndarray:
     """Inlier mask of an essential-matrix RANSAC between two views.
 
     Args:
@@ -171,7 +173,8 @@ class PnpResult:
 
 
 def pnp_pose(points_ref_xyz: np.ndarray, uv: np.ndarray, K: np.ndarray, reprojection_px: float,
-             iterations: int = 100, confidence: float = 0.999, min_inliers: int = 6) -> PnpResult | None:
+             iterations: int = OdometryConfig.pnp_iterations, confidence: float = OdometryConfig.ransac_confidence,
+             min_inliers: int = 6) -> PnpResult | None:
     """The camera pose from 3D points (reference frame) and their pixels in the camera.
 
     cv2.solvePnPRansac (EPnP minimal samples), then cv2.solvePnPRefineLM on the inliers and the inliers

@@ -44,7 +44,7 @@ def tangent_basis(normals_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def ind_zones(positions_xyz: np.ndarray, normals_xyz: np.ndarray, centre_xyz: np.ndarray, *,
-              zone_width_deg: float = 10.0, zone_count: int = 4, azimuth_quadrants: bool = False) -> np.ndarray:
+              zone_width_deg: float, zone_count: int, azimuth_quadrants: bool) -> np.ndarray:
     """Zone index of each point seen from camera centre ``centre_xyz``; ``-1`` for unusable points.
 
     A point is unusable when its position or normal is not finite, its normal has zero length, or it sits on
@@ -146,8 +146,8 @@ class ZoneComparison:
     cell_counts: np.ndarray
 
 
-def zone_record(obs: FrameObservation, *, zone_width_deg: float = 10.0, zone_count: int = 4,
-                azimuth_quadrants: bool = False, who: str = "geometric") -> ZoneRecord:
+def zone_record(obs: FrameObservation, *, zone_width_deg: float, zone_count: int, azimuth_quadrants: bool,
+                who: str = "geometric") -> ZoneRecord:
     """Zones of the points of one frame. Points with a non-finite position, normal or pixel are dropped, and a
     repeated id keeps its first occurrence.
 

@@ -158,7 +158,7 @@ def interpolate_poses(t_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndarray,
 
 
 def groundtruth_cam0_poses(sequence: EurocSequence, indices: np.ndarray | None = None,
-                           tolerance_ns: int = 10_000_000) -> np.ndarray:
+                           tolerance_ns: int = FrontEndConfig.groundtruth_tolerance_ns) -> np.ndarray:
     """``T_world_cam0`` at cam0 frames ``indices`` (default all): the ground-truth body pose, interpolated at
     the frame time, times ``T_body_cam0``. A frame outside the ground truth's span raises InputError.
 

@@ -21,7 +21,7 @@ class MapPoints:
         last_seen ``(M,)`` int64 index of the last such frame.
     """
 
-    def __init__(self, max_unseen_frames: int = 20):
+    def __init__(self, max_unseen_frames: int):
         self.max_unseen_frames = int(max_unseen_frames)
         self.ids = np.zeros(0, np.int64)
         self.observations = np.zeros(0, np.int64)

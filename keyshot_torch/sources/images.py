@@ -65,6 +65,10 @@ def _stamps_from_names(paths: list[Path]) -> np.ndarray | None:
     return stamps
 
 
+FOLDER_FPS = 10.0
+"""The frame rate assumed for an image folder whose file names are not nanosecond stamps."""
+
+
 class ImageFolderSource:
     """Images of a folder (png, jpg, jpeg, bmp, tif) as :class:`Frame` s. See the module docstring for times.
 
@@ -79,7 +83,7 @@ class ImageFolderSource:
         native_resolution: ``(width, height)`` of the first image; timestamps_from_names: bool.
     """
 
-    def __init__(self, path: str | Path, fps: float = 10.0, resize: tuple[int, int] | None = None,
+    def __init__(self, path: str | Path, fps: float = FOLDER_FPS, resize: tuple[int, int] | None = None,
                  gray: bool = False):
         self.path = Path(path)
         if not self.path.is_dir():

@@ -8,7 +8,7 @@ from typing import Iterable, Iterator, Protocol, runtime_checkable
 from ..errors import InputError
 from ..types import Frame
 from .euroc import EurocSequence
-from .images import ImageFolderSource, check_every
+from .images import FOLDER_FPS, ImageFolderSource, check_every
 from .video import VideoSource
 
 
@@ -28,7 +28,8 @@ class FrameSource(Protocol):
 
 
 def open_sequence(path: str | Path, *, resize: tuple[int, int] | None = None, gray: bool | None = None,
-                  fps: float = 10.0, allow_missing: bool = False) -> EurocSequence | VideoSource | ImageFolderSource:
+                  fps: float = FOLDER_FPS, allow_missing: bool = False
+                  ) -> EurocSequence | VideoSource | ImageFolderSource:
     """Open ``path`` as the source it is.
 
     * a folder named ``mav0`` or holding ``mav0/``: :class:`EurocSequence` (gray by default; ``resize`` is

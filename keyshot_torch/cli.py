@@ -152,11 +152,11 @@ def _print_summary(summary: dict, file=None) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from training.config import DEFAULT_CONFIG as TRAIN_CONFIG
 
-    from .evaluation.ablation_backends import PARALLEL_BACKENDS
-    from .evaluation.ate import ALIGNMENTS, MAX_DIFF_S
+    from .evaluation.ablation_backends import DEFAULT_BACKEND, PARALLEL_BACKENDS
+    from .evaluation.ate import ALIGNMENTS, DEFAULT_ALIGNMENT, MAX_DIFF_S
     from .evaluation.selection import BOUNDARY_TOLERANCE
     from .odometry.config import MODES, OdometryConfig
-    from .reconstruction.run import TUM_FRAMES
+    from .reconstruction.run import DEFAULT_TUM_FRAME, TUM_FRAMES
     from .selectors.learned import LearnedConfig
     from .selectors.run import FRONT_ENDS
 
@@ -232,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
             "or a EuRoC folder's ground truth), with evo's definitions.")
     p.add_argument("ref", type=Path, metavar="REF", help="reference trajectory")
     p.add_argument("est", type=Path, metavar="EST", help="estimated trajectory")
-    p.add_argument("--align", choices=ALIGNMENTS, default="se3",
+    p.add_argument("--align", choices=ALIGNMENTS, default=DEFAULT_ALIGNMENT,
                    help="Umeyama alignment of EST onto REF (posyaw: yaw about gravity + translation)")
     p.add_argument("--max-diff", type=float, default=MAX_DIFF_S,
                    help="largest timestamp difference (s) of associated poses; KITTI rows pair by index")
@@ -247,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keyframes.csv (t_ns,frame_index,reason) from `keyshot select`/`odometry`; "
                         "default: every keyframe_every-th frame of the config")
     p.add_argument("--poses", type=Path, default=None, help="TUM trajectory of the key-frame poses")
-    p.add_argument("--tum-frame", choices=TUM_FRAMES, default="body",
+    p.add_argument("--tum-frame", choices=TUM_FRAMES, default=DEFAULT_TUM_FRAME,
                    help="which frame the --poses file describes")
     p.add_argument("--ground-truth", action="store_true", help="use the sequence's ground-truth poses")
     p.add_argument("--config", type=Path, default=None, help="YAML of ReconstructionConfig")
@@ -279,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
             "odometry or the key-shot scoring; resumable; writes results.csv, results.md and plots.")
     p.add_argument("--config", type=Path, required=True, help="ablation YAML (see configs/ablation/)")
     p.add_argument("--out", type=Path, required=True, help="run folder; finished cells in it are not recomputed")
-    p.add_argument("--backend", choices=PARALLEL_BACKENDS, default="local",
+    p.add_argument("--backend", choices=PARALLEL_BACKENDS, default=DEFAULT_BACKEND,
                    help="local worker processes, or Ray (the optional 'ray' extra)")
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: min(2, CPU count))")
     p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)")

@@ -8,12 +8,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..evaluation.ablation import RESULTS_CSV, RESULTS_MD, config_summary, run_ablation
+from ..evaluation.ablation_backends import DEFAULT_BACKEND
 from ..evaluation.ablation_config import load_ablation_config
 from ..evaluation.ablation_report import relative_changes
 
 
-def ablate_command(config_path: str | Path, out_dir: str | Path, backend: str = "local", workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True) -> dict:
+def ablate_command(config_path: str | Path, out_dir: str | Path, backend: str = DEFAULT_BACKEND,
+                   workers: int | None = None, ray_address: str | None = None, progress: bool = True) -> dict:
     """Run the grid of ``config_path`` into ``out_dir`` on ``backend`` (``local``, ``ray`` or ``serial``).
 
     Returns a flat summary: the grid's shape, cells computed / skipped / failed, the backend and ``workers`` (the

@@ -3,11 +3,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..evaluation.ate import MAX_DIFF_S, align_estimate, ate
+from ..evaluation.ate import DEFAULT_ALIGNMENT, MAX_DIFF_S, align_estimate, ate
 from ..sources.trajectory_io import read_trajectory
 
 
-def ate_command(ref_path: str | Path, est_path: str | Path, align: str = "se3", max_diff_s: float = MAX_DIFF_S,
+def ate_command(ref_path: str | Path, est_path: str | Path, align: str = DEFAULT_ALIGNMENT,
+                max_diff_s: float = MAX_DIFF_S,
                 plot: str | Path | None = None) -> dict:
     """ATE statistics of ``est_path`` against ``ref_path`` (TUM, EuRoC csv or KITTI, guessed per file).
 

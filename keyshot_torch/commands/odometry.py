@@ -6,11 +6,12 @@ from pathlib import Path
 from ..config import to_dict
 from ..errors import InputError
 from ..evaluation.odometry_run import load_odometry_config, odometry_metrics, run_odometry, write_odometry
+from ..odometry.config import OdometryConfig
 from ..sources.euroc import EurocSequence
 
 
 def odometry_command(sequence: str | Path, selector_name: str, selector_params: dict | None = None,
-                     mode: str = "stereo", config_path: str | Path | None = None,
+                     mode: str = OdometryConfig.mode, config_path: str | Path | None = None,
                      out_dir: str | Path | None = None, progress: bool = True, frames: int | None = None) -> dict:
     """The whole ``keyshot odometry`` run; returns its summary (``out_dir`` None: nothing is written).
 

@@ -32,7 +32,7 @@ from ..files import staged_files, write_text_atomic
 from ..reconstruction.config import ReconstructionConfig
 from ..reconstruction.io import write_mesh_ply, write_points_ply
 from ..reconstruction.render import save_reconstruction_png
-from ..reconstruction.run import TumFrame, integrate_keyframes, keyframe_poses, open_stereo
+from ..reconstruction.run import DEFAULT_TUM_FRAME, TumFrame, integrate_keyframes, keyframe_poses, open_stereo
 from ..reconstruction.surface import reconstruct_surface
 from ..sources.calibration import StereoRectifier
 from ..sources.euroc import EurocSequence
@@ -42,7 +42,7 @@ from ..sources.keyframes_csv import read_keyframes_csv
 def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv: str | Path | None = None,
                         poses_tum: str | Path | None = None, ground_truth: bool = False,
                         config_path: str | Path | None = None, progress: bool = True,
-                        tum_frame: TumFrame = "body",
+                        tum_frame: TumFrame = DEFAULT_TUM_FRAME,
                         config: ReconstructionConfig | None = None) -> dict:
     """The whole ``keyshot reconstruct`` run (see the module docstring); returns its summary.
 

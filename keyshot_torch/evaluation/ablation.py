@@ -35,7 +35,7 @@ from tqdm import tqdm
 from ..config import from_dict, to_dict
 from ..errors import InputError
 from ..files import write_text_atomic
-from .ablation_backends import Done, check_backend, run_tasks
+from .ablation_backends import DEFAULT_BACKEND, Done, check_backend, run_tasks
 from .ablation_config import AblationConfig, Cell, expand_cells, synth_config_dict
 from .ablation_report import keyshot_markdown, results_csv_text, slam_markdown, write_plots
 
@@ -224,8 +224,8 @@ def _finished_row(path: Path, identity: dict) -> dict | None:
     return None
 
 
-def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = "local", workers: int | None = None,
-                 ray_address: str | None = None, progress: bool = True) -> AblationRun:
+def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = DEFAULT_BACKEND,
+                 workers: int | None = None, ray_address: str | None = None, progress: bool = True) -> AblationRun:
     """Run the grid of ``config`` into ``out_dir`` (module docstring) and write the results.
 
     Raises:

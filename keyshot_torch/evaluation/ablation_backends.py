@@ -34,6 +34,7 @@ from ..errors import InputError
 PARALLEL_BACKENDS = ("local", "ray")
 """The backends that run tasks side by side (those ``keyshot ablate --backend`` offers)."""
 BACKENDS = PARALLEL_BACKENDS + ("serial",)
+DEFAULT_BACKEND = "local"
 MAX_POOL_BREAKS = 2
 
 
@@ -92,7 +93,7 @@ def check_backend(backend: str, workers: int | None = None) -> None:
         _import_ray()
 
 
-def run_tasks(fn: Callable, tasks: Sequence, backend: str = "local", workers: int | None = None,
+def run_tasks(fn: Callable, tasks: Sequence, backend: str = DEFAULT_BACKEND, workers: int | None = None,
               ray_address: str | None = None, report_workers: Callable[[int], None] | None = None) -> Outcomes:
     """Run ``fn`` over ``tasks`` on ``backend`` (module docstring); yields ``(index, outcome)`` as they finish.
 

@@ -27,10 +27,10 @@ Layout of the file (unknown keys are rejected by name)::
 The file is read into :class:`AblationFile` by :func:`~keyshot_torch.config.from_dict` (a key set to null takes
 its default). Relative paths (sequences, and string parameters that contain a ``/``, such as a policy file) are
 resolved by :func:`~keyshot_torch.config.project_path` (the working directory, then the project root of the config
-file, the folder holding ``configs/``) and stored absolute, so workers started elsewhere find them. Everything that can be checked without running
-is checked at load: selectors are built with their parameters for every mode, KeyShotConfig overrides are
-parsed, synthetic configs are read (a slam grid needs a stereo rig, stereo-inertial an IMU), keyshot
-sequences need labels.
+file, the folder holding ``configs/``) and stored absolute, so workers started elsewhere find them. Everything
+that can be checked without running is checked at load: selectors are built with their parameters for every mode,
+KeyShotConfig overrides are parsed, synthetic configs are read (a slam grid needs a stereo rig, stereo-inertial an
+IMU), keyshot sequences need labels.
 """
 from __future__ import annotations
 

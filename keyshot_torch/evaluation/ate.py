@@ -34,6 +34,8 @@ from ..types import Trajectory
 
 Alignment = Literal["none", "se3", "sim3", "posyaw"]
 ALIGNMENTS = ("none", "se3", "sim3", "posyaw")
+DEFAULT_ALIGNMENT: Alignment = "se3"
+"""The alignment of the ATE by default (``evo_ape --align``)."""
 MAX_DIFF_S = 0.01
 """The largest time difference (s) of associated poses by default (evo's ``max_diff``)."""
 _MIN_POSES = {"none": 1, "se3": 3, "sim3": 3, "posyaw": 2}
@@ -262,7 +264,8 @@ def transform_trajectory(traj: Trajectory, R: np.ndarray, t: np.ndarray, s: floa
     return Trajectory.from_poses(traj.t_ns.copy(), _transform_poses(traj.poses, R, t, s))
 
 
-def align_estimate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", max_diff_s: float = MAX_DIFF_S,
+def align_estimate(ref: Trajectory, est: Trajectory, align: Alignment = DEFAULT_ALIGNMENT,
+                   max_diff_s: float = MAX_DIFF_S,
                    offset_s: float = 0.0) -> Trajectory:
     """The whole estimate aligned onto the reference, the alignment fitted on the associated poses."""
     ref_index, est_index = _associate_checked(ref, est, align, max_diff_s, offset_s)
@@ -272,7 +275,7 @@ def align_estimate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", m
 
 # ------------------------------------------------------------------------------------------------- metrics
 
-def ate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", max_diff_s: float = MAX_DIFF_S,
+def ate(ref: Trajectory, est: Trajectory, align: Alignment = DEFAULT_ALIGNMENT, max_diff_s: float = MAX_DIFF_S,
         offset_s: float = 0.0) -> ErrorStats:
     """Absolute trajectory error (translation part of evo's APE) of ``est`` against ``ref``.
 
@@ -289,7 +292,7 @@ def ate(ref: Trajectory, est: Trajectory, align: Alignment = "se3", max_diff_s: 
                            est.t_ns[est_index], align)
 
 
-def ate_by_index(ref_poses: np.ndarray, est_poses: np.ndarray, align: Alignment = "se3") -> ErrorStats:
+def ate_by_index(ref_poses: np.ndarray, est_poses: np.ndarray, align: Alignment = DEFAULT_ALIGNMENT) -> ErrorStats:
     """ATE of pose lists without times (KITTI): pose k of the estimate is matched with pose k of the reference.
 
     ``t_ns`` of the result is the pose index. Trajectories read from KITTI files by ``read_trajectory``

@@ -26,6 +26,7 @@ from .voxel import VoxelMap
 TumFrame = Literal["body", "cam0"]
 TUM_FRAMES = ("body", "cam0")
 """The frames a TUM pose file may describe: the body (``T_world_body``) or cam0 (``T_world_cam0``)."""
+DEFAULT_TUM_FRAME: TumFrame = "body"
 
 
 def poses_at(trajectory: Trajectory, t_ns: np.ndarray, tolerance_ns: int,

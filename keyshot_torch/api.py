@@ -55,8 +55,8 @@ class OdometryRun:
 
 
 def run_odometry(sequence: str | Path, selector: str = "geometric", params: dict | None = None, *,
-             mode: str = "stereo", config: OdometryConfig | dict | None = None, frames: int | None = None,
-             progress: bool = False) -> OdometryRun:
+             mode: str = OdometryConfig.mode, config: OdometryConfig | dict | None = None,
+             frames: int | None = None, progress: bool = False) -> OdometryRun:
     """The key-frame stereo(-inertial) odometry over a EuRoC folder with ``selector`` deciding the key-frames,
     scored by ATE when the folder has ground truth; ``frames`` limits the run to the first frames."""
     if mode not in MODES:

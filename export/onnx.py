@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from keyshot_torch.errors import InputError
+from keyshot_torch.files import write_atomic
 from keyshot_torch.policy.features import FEATURE_NAMES
 from keyshot_torch.policy.runtime import (
     INPUT_NAMES,
@@ -132,9 +133,10 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
     bundle = read_bundle(checkpoint)
     policy = bundle.build()
     example = (torch.zeros(2, len(FEATURE_NAMES)), torch.zeros(2, bundle.hidden_size))
-    staging = out_path.with_name(f"{out_path.stem}.tmp-{os.getpid()}.onnx")
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    report = None
+
+    def write(staging: Path) -> None:
+        nonlocal report
         _export_graph(policy, example, staging, dynamo)
         _write_metadata(staging, {
             META_FEATURE_NAMES: json.dumps(list(bundle.feature_names)), META_VERSION: str(bundle.version),
@@ -145,9 +147,9 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
         report = check_parity(TorchPolicy(policy), OnnxPolicy(staging), recorded, threshold)
         if not report.ok:
             raise RuntimeError(f"{out_path}: onnxruntime disagrees with torch: {report}")
-        staging.replace(out_path)
-    finally:
-        staging.unlink(missing_ok=True)
+
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(out_path, write, keep_suffix=True)
     return out_path, report
 
 

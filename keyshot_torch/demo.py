@@ -33,6 +33,7 @@ from pathlib import Path
 
 from .config import PROJECT_ROOT
 from .errors import InputError
+from .files import StagedFile, write_text_atomic
 from .keyshot.report import href, summary_table
 
 TRAIN_CONFIG = Path("configs/train/demo.yaml")
@@ -147,7 +148,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
     with steps("key-shot selection"):
         results["keyshot"] = video_command(handheld, out / "keyshot", progress=progress, overwrite=True)
         score = score_command(out / "keyshot", handheld / "labels.json")
-        (out / "keyshot" / "score.txt").write_text(score)
+        write_text_atomic(out / "keyshot" / "score.txt", score)
     with steps("odometry: geometric vs ORB-SLAM3 rules"):
         results["odometry"] = {
             name: odometry_command(euroc, name, mode="stereo", out_dir=out / "odometry" / name, progress=progress)
@@ -155,7 +156,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
     with steps("learned policy: training and ONNX export"):
         results["policy"], results["export"] = _policy(out, progress)
     with steps("capture replay with the policy"):
-        with open(out / "capture_stdout.jsonl", "w") as stdout, contextlib.redirect_stdout(stdout):
+        with StagedFile(out / "capture_stdout.jsonl") as stdout, contextlib.redirect_stdout(stdout):
             results["capture"] = capture_command(handheld, out / "policy" / "policy.onnx",
                                                  out=out / "capture" / "events.jsonl", progress=False)
     with steps("reconstruction of the longest segment"):
@@ -245,7 +246,5 @@ def _write_index(out: Path, results: dict, seconds: dict) -> Path:
             "overflow-x:auto;font-size:12px}</style></head><body><h1>keyshot_torch demo</h1>"
             + "\n".join(sections) + "</body></html>\n")
     index = out / "index.html"
-    tmp = index.with_suffix(".html.tmp")
-    tmp.write_text(page)
-    tmp.replace(index)
+    write_text_atomic(index, page)
     return index

@@ -207,3 +207,17 @@ def test_export_rejects_bad_input(tmp_path):
     with pytest.raises(InputError, match="other features"):
         export_policy(tmp_path / "old.pt", tmp_path / "policy.onnx")
     assert not list(tmp_path.glob("*.onnx"))
+
+
+def test_a_failed_cache_write_leaves_no_temporary(tiny_synth, tmp_path, monkeypatch):
+    import training.datamodule as datamodule
+
+    sequence = simulate_sequence("tiny", load_config(SynthConfig, tiny_synth, frames=3), depth_scale=4)
+
+    def full_disk(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(datamodule.np, "savez_compressed", full_disk)
+    with pytest.raises(OSError, match="disk full"):
+        sequence.save(tmp_path / "tiny.npz")
+    assert list(tmp_path.iterdir()) == []

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
 from keyshot_torch.config import load_config, to_dict
+from keyshot_torch.files import write_atomic
 from keyshot_torch.synth.config import RenderConfig, SynthConfig
 from keyshot_torch.synth.generate import build_world, resolve_data_path
 from keyshot_torch.synth.imu import synthesize_imu
@@ -83,9 +83,12 @@ class SequenceData:
         arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
                   if f.name not in ("name", "image_size")}
         meta = json.dumps({"name": self.name, "image_size": list(self.image_size), "version": DATA_VERSION})
-        staging = path.with_name(f"{path.stem}.tmp-{os.getpid()}.npz")
-        np.savez_compressed(staging, meta=np.array(meta), **arrays)
-        staging.replace(path)
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as f:  # a file object: numpy would append .npz to a temporary name
+                np.savez_compressed(f, meta=np.array(meta), **arrays)
+
+        write_atomic(path, write)
 
     @staticmethod
     def load(path: Path) -> "SequenceData":

@@ -26,7 +26,6 @@ source), each as median, 95th percentile and max in milliseconds.
 from __future__ import annotations
 
 import json
-import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -38,6 +37,7 @@ import numpy as np
 
 from ..capture.session import CaptureSession, analytic_params, default_analytic
 from ..errors import FormatError, InputError, KeyshotError
+from ..files import StagedFile
 from ..selectors import make_selector
 from ..sources.euroc import EurocSequence
 from ..sources.open import open_sequence
@@ -118,37 +118,34 @@ def open_capture_source(path: str | Path) -> CaptureSource:
 
 
 class _EventLines:
-    """Prints each event as a JSON line (flushed) and, with ``path``, writes it to a staged file."""
+    """Prints each event as a JSON line (flushed) and, with ``path``, writes it to a :class:`StagedFile`."""
 
     def __init__(self, path: str | Path | None):
-        self.path = None if path is None else Path(path)
         self.count = 0
-        self._file = None
-        if self.path is not None:
-            if self.path.is_dir():
-                raise InputError(f"{self.path}: is a folder; --out takes a file name (events.jsonl)")
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._staging = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-            self._file = open(self._staging, "w", encoding="utf-8")
+        self._staged = None
+        if path is not None:
+            path = Path(path)
+            if path.is_dir():
+                raise InputError(f"{path}: is a folder; --out takes a file name (events.jsonl)")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._staged = StagedFile(path)
 
     def emit(self, events) -> None:
         for event in events:
             line = json.dumps(event.to_dict(), default=_plain)
             print(line, flush=True)
-            if self._file is not None:
-                self._file.write(line + "\n")
-                self._file.flush()
+            if self._staged is not None:
+                self._staged.file.write(line + "\n")
+                self._staged.file.flush()
             self.count += 1
 
     def commit(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            os.replace(self._staging, self.path)
+        if self._staged is not None:
+            self._staged.commit()
 
     def discard(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._staging.unlink(missing_ok=True)
+        if self._staged is not None:
+            self._staged.discard()
 
 
 def _plain(value):

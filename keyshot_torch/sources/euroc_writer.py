@@ -1,22 +1,21 @@
 """Writer of real EuRoC ASL folders (``out_dir/mav0/...``), readable by :class:`EurocSequence` and other tools.
 
-The folder is written atomically: everything goes into the sibling ``<out_dir>.tmp-<pid>`` (see
-:attr:`EurocWriter.staging_dir`; extra files such as labels can be put there too) and is renamed to
+The folder is written atomically: everything goes into the sibling ``<out_dir>.tmp-<pid>`` (a
+:class:`~keyshot_torch.files.StagedDirectory`, see :attr:`EurocWriter.staging_dir`; extra files such as labels can be put there too) and is renamed to
 ``out_dir`` by :meth:`EurocWriter.close`. Leaving a ``with`` block by an exception removes the staging folder
 and leaves ``out_dir`` untouched. Floats are written with ``repr`` (shortest exact form), so reading the
 folder back gives the very same values.
 """
 from __future__ import annotations
 
-import os
 import re
-import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ..errors import InputError, ShapeError
+from ..files import StagedDirectory
 from ..types import Camera, ImuSamples, Trajectory
 from .euroc import GROUNDTRUTH_COLUMNS, GROUNDTRUTH_DIR, IMU_NOISE_KEYS
 
@@ -114,9 +113,8 @@ class EurocWriter:
             raise InputError(f"{self.out_dir}: already exists and is not empty"
                              + (" (pass overwrite=True to replace)" if staged else ""))
         self.staged = staged
-        self.staging_dir = self.out_dir.with_name(f"{self.out_dir.name}.tmp-{os.getpid()}") if staged else self.out_dir
-        if staged and self.staging_dir.exists():
-            shutil.rmtree(self.staging_dir)
+        self._staging = StagedDirectory(self.out_dir) if staged else None
+        self.staging_dir = self._staging.path if staged else self.out_dir
         self.mav0 = self.staging_dir / "mav0"
         self.mav0.mkdir(parents=True)
         self.comment = comment
@@ -217,27 +215,18 @@ class EurocWriter:
             for name, times in self._image_t_ns.items():
                 rows = [f"{t},{t}.png" for t in times]
                 (self.mav0 / name / "data.csv").write_text("\n".join([CAMERA_HEADER] + rows) + "\n")
-            if self.staged:
-                self._replace_out_dir()
+            if self._staging is not None:
+                self._staging.commit()
         except BaseException:
             self.abort()
             raise
         self._closed = True
         return self.out_dir
 
-    def _replace_out_dir(self) -> None:
-        old = None
-        if self.out_dir.exists():
-            old = self.out_dir.with_name(f"{self.out_dir.name}.old-{os.getpid()}")
-            os.replace(self.out_dir, old)
-        os.replace(self.staging_dir, self.out_dir)
-        if old is not None:
-            shutil.rmtree(old) if old.is_dir() else old.unlink()
-
     def abort(self) -> None:
         """Remove the staging folder; ``out_dir`` is left as it was (unstaged: as far as it was written)."""
-        if self.staged:
-            shutil.rmtree(self.staging_dir, ignore_errors=True)
+        if self._staging is not None:
+            self._staging.discard()
         self._closed = True
 
     def __enter__(self) -> "EurocWriter":

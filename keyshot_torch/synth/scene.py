@@ -11,7 +11,6 @@ The dataclasses hold numpy arrays, so they compare by identity (``eq=False``); c
 from __future__ import annotations
 
 import json
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError, InputError, ShapeError
+from ..files import write_atomic, write_text_atomic
 from ..types import _check_array
 from . import textures as tex
 from .config import HandheldConfig, SceneConfig
@@ -180,13 +180,13 @@ class Scene:
         """Write ``scene.json`` and ``textures.npz`` into ``path_dir`` (created), each atomically."""
         path_dir = Path(path_dir)
         path_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path_dir / (SCENE_JSON + ".tmp")
-        tmp.write_text(json.dumps(self.to_json_dict(), indent=1))
-        os.replace(tmp, path_dir / SCENE_JSON)
-        tmp = path_dir / (TEXTURES_NPZ + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, textures=self.textures)
-        os.replace(tmp, path_dir / TEXTURES_NPZ)
+        write_text_atomic(path_dir / SCENE_JSON, json.dumps(self.to_json_dict(), indent=1))
+
+        def write_textures(tmp: Path) -> None:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, textures=self.textures)
+
+        write_atomic(path_dir / TEXTURES_NPZ, write_textures)
 
     @staticmethod
     def load(path_dir: str | Path) -> "Scene":

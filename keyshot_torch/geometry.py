@@ -76,22 +76,6 @@ def so3_exp(omega: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
 
 
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`so3_exp`. Shape: ``(3, 3)`` -> ``(3,)``."""
-    cos = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
-    theta = np.arccos(cos)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if theta < 1e-9:
-        return 0.5 * w
-    if np.pi - theta < 1e-6:
-        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
-        axis = np.sqrt(np.clip((np.diag(R) + 1) / 2, 0, None))
-        k = int(np.argmax(axis))
-        axis = (R[:, k] + np.eye(3)[k]) / np.sqrt(2 * (1 + R[k, k]))
-        return theta * axis
-    return theta / (2 * np.sin(theta)) * w
-
-
 def hat(v: np.ndarray) -> np.ndarray:
     """Cross-product matrices. Shape: ``(..., 3)`` -> ``(..., 3, 3)``."""
     v = np.asarray(v, float)
@@ -114,22 +98,52 @@ def so3_exp_batch(rotvecs: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * K + b * (K @ K)
 
 
-def so3_log_batch(R: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`so3_exp_batch` (angles in [0, pi]). Shape: ``(..., 3, 3)`` -> ``(..., 3)``."""
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`so3_exp` (angles in [0, pi]). Shape: ``(..., 3, 3)`` -> ``(..., 3)``.
+
+    The angle is ``atan2(sin, cos)`` (``arccos`` loses half the digits near 0 and near pi); beyond 120 degrees the
+    antisymmetric part loses the axis, so there it comes from the quaternion, whose vector part keeps the axis
+    and its sign up to pi itself.
+    """
     R = np.asarray(R, float)
-    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    flat = R.reshape(-1, 3, 3)
+    w = np.stack([flat[:, 2, 1] - flat[:, 1, 2], flat[:, 0, 2] - flat[:, 2, 0], flat[:, 1, 0] - flat[:, 0, 1]], -1)
     sin = 0.5 * np.linalg.norm(w, axis=-1)
-    cos = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    cos = 0.5 * (np.trace(flat, axis1=-2, axis2=-1) - 1.0)
     theta = np.arctan2(sin, cos)
     small = sin < 1e-8
     scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
-    out = scale[..., None] * w
+    out = scale[:, None] * w
     wide = cos < -0.5
     if np.any(wide):
-        # Beyond 120 degrees the antisymmetric part loses the axis; the quaternion keeps it.
-        q = quat_wxyz_from_matrix(R[wide])
+        q = quat_wxyz_from_matrix(flat[wide])
         vec_norm = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
         out[wide] = 2.0 * np.arctan2(vec_norm, q[:, :1]) * q[:, 1:] / np.maximum(vec_norm, 1e-300)
+    return out.reshape(R.shape[:-2] + (3,))
+
+
+def slerp(R0: np.ndarray, R1: np.ndarray, f) -> np.ndarray:
+    """Geodesic interpolation ``R0 exp(f log(R0^T R1))`` of rotations: ``R0`` at ``f = 0``, ``R1`` at ``f = 1``.
+
+    Shape: R0, R1 ``(..., 3, 3)``, f ``(...)``, broadcast together -> ``(..., 3, 3)``.
+    """
+    R0 = np.asarray(R0, float)
+    delta = so3_log(np.swapaxes(R0, -1, -2) @ np.asarray(R1, float))
+    return R0 @ so3_exp_batch(np.asarray(f, float)[..., None] * delta)
+
+
+def interpolate_pose(T0: np.ndarray, T1: np.ndarray, f) -> np.ndarray:
+    """Poses between ``T0`` (``f = 0``) and ``T1`` (``f = 1``): rotation by :func:`slerp`, translation linear.
+
+    Shape: T0, T1 ``(..., 4, 4)``, f ``(...)``, broadcast together -> ``(..., 4, 4)``.
+    """
+    T0, T1 = np.asarray(T0, float), np.asarray(T1, float)
+    f = np.asarray(f, float)
+    R = slerp(T0[..., :3, :3], T1[..., :3, :3], f)
+    out = np.zeros(R.shape[:-2] + (4, 4))
+    out[..., :3, :3] = R
+    out[..., :3, 3] = (1 - f[..., None]) * T0[..., :3, 3] + f[..., None] * T1[..., :3, 3]
+    out[..., 3, 3] = 1.0
     return out
 
 
@@ -146,3 +160,4 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarr
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
     return T
+

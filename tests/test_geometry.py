@@ -2,8 +2,16 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import ShapeError
-from keyshot_torch.geometry import (look_at, quat_wxyz_from_matrix, quat_wxyz_to_matrix, so3_exp, so3_log,
-                                    so3_log_batch)
+from keyshot_torch.geometry import (
+    interpolate_pose,
+    look_at,
+    quat_wxyz_from_matrix,
+    quat_wxyz_to_matrix,
+    slerp,
+    so3_exp,
+    so3_exp_batch,
+    so3_log,
+)
 from keyshot_torch.types import ImuSamples, Trajectory
 
 
@@ -33,17 +41,70 @@ def test_so3_log_inverts_exp():
     assert np.allclose(so3_exp(so3_log(so3_exp(v))), so3_exp(v), atol=1e-6)
 
 
-def test_so3_log_batch_measures_angles_to_rounding_from_0_to_pi():
-    """Rotation errors in tests are measured with ``|so3_log_batch|`` (atan2 of the antisymmetric and the trace
-    part): exact to ~1e-15 rad at every angle. ``so3_log`` takes its angle from ``arccos`` of the trace, which
-    loses digits near pi (3.6e-8 rad at pi - 1e-9), and ``arccos((trace - 1) / 2)`` itself turns one rounding of
-    the trace near 0 into 1e-8 rad."""
+def test_so3_log_measures_angles_to_rounding_from_0_to_pi():
+    """Rotation errors in tests are measured with ``|so3_log|`` (atan2 of the antisymmetric and the trace part):
+    exact to ~1e-15 rad at every angle; ``arccos((trace - 1) / 2)`` turns one rounding of the trace near 0 into
+    1e-8 rad."""
     axis = np.array([1.0, 2.0, 2.0]) / 3.0
     angles = np.array([1e-12, 1e-9, 1e-6, 1e-3, 0.5, 2.0, 3.0, np.pi - 1e-4, np.pi - 1e-7, np.pi - 1e-9])
-    measured = np.array([np.linalg.norm(so3_log_batch(so3_exp(a * axis))) for a in angles])
+    measured = np.array([np.linalg.norm(so3_log(so3_exp(a * axis))) for a in angles])
     np.testing.assert_allclose(measured, angles, rtol=0, atol=1e-13)
     off_by_one_rounding = so3_exp(np.array([4e-16, 0.0, 0.0]))
-    assert np.linalg.norm(so3_log_batch(off_by_one_rounding)) < 1e-14
+    assert np.linalg.norm(so3_log(off_by_one_rounding)) < 1e-14
+
+
+AXIS = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-9, 3e-8, 1e-6, 1e-3, 1.0, 2.5, np.pi - 1e-3, np.pi - 1e-5,
+                                   np.pi - 1e-7, np.pi - 1e-9])
+def test_so3_log_is_accurate_at_zero_tiny_angles_and_near_pi(angle):
+    # arccos of the trace (the former single-matrix log) was off by 7e-6 rad at pi - 1e-5
+    R = so3_exp(angle * AXIS)
+    np.testing.assert_allclose(so3_log(R), angle * AXIS, rtol=0, atol=1e-14)
+
+
+def test_so3_log_at_pi_gives_the_axis_either_way():
+    for axis in (AXIS, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0])):
+        w = so3_log(so3_exp(np.pi * axis))
+        assert np.linalg.norm(w) == pytest.approx(np.pi, abs=1e-14)
+        assert min(np.linalg.norm(w - np.pi * axis), np.linalg.norm(w + np.pi * axis)) < 1e-14
+    assert np.allclose(so3_log(np.diag([1.0, -1.0, -1.0])), [np.pi, 0, 0])
+    assert np.array_equal(so3_log(np.eye(3)), np.zeros(3))
+
+
+def test_so3_log_takes_batches_of_any_shape():
+    rotvecs = np.random.default_rng(3).normal(size=(2, 5, 3))
+    rotvecs *= np.minimum(1.0, 3.0 / np.linalg.norm(rotvecs, axis=-1, keepdims=True))
+    logs = so3_log(so3_exp_batch(rotvecs))
+    assert logs.shape == (2, 5, 3)
+    np.testing.assert_allclose(logs, rotvecs, atol=1e-12)
+    assert np.array_equal(logs[1, 2], so3_log(so3_exp_batch(rotvecs[1, 2])))
+
+
+def test_slerp_follows_the_geodesic_and_broadcasts():
+    R0 = so3_exp(np.array([0.2, -0.4, 1.0]))
+    R1 = R0 @ so3_exp(2.0 * AXIS)
+    assert np.allclose(slerp(R0, R1, 0.0), R0, atol=1e-15) and np.allclose(slerp(R0, R1, 1.0), R1, atol=1e-12)
+    np.testing.assert_allclose(slerp(R0, R1, 0.25), R0 @ so3_exp(0.5 * AXIS), atol=1e-12)
+    fractions = np.linspace(0, 1, 5)
+    path = slerp(R0, R1, fractions)
+    assert path.shape == (5, 3, 3)
+    np.testing.assert_allclose(path[3], slerp(R0, R1, fractions[3]), atol=1e-15)
+    # the short way round, also between rotations 170 degrees apart
+    R_far = R0 @ so3_exp(np.radians(170.0) * AXIS)
+    np.testing.assert_allclose(slerp(R0, R_far, 0.5), R0 @ so3_exp(np.radians(85.0) * AXIS), atol=1e-12)
+
+
+def test_interpolate_pose_is_linear_in_translation():
+    T0, T1 = np.eye(4), np.eye(4)
+    T0[:3, 3], T1[:3, 3] = [1.0, 2.0, 3.0], [3.0, 2.0, -1.0]
+    T1[:3, :3] = so3_exp(np.array([0.0, 0.0, 1.0]))
+    T = interpolate_pose(T0, T1, 0.5)
+    assert np.allclose(T[:3, 3], [2.0, 2.0, 1.0]) and np.allclose(T[3], [0, 0, 0, 1])
+    assert np.allclose(T[:3, :3], so3_exp(np.array([0.0, 0.0, 0.5])))
+    batch = interpolate_pose(np.stack([T0, T1]), np.stack([T1, T0]), np.array([0.0, 0.0]))
+    assert np.array_equal(batch, np.stack([T0, T1]))
 
 
 def test_look_at_points_z_at_target():

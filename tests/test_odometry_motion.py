@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import InputError, ShapeError
-from keyshot_torch.geometry import so3_exp, so3_log_batch
+from keyshot_torch.geometry import so3_exp, so3_log
 from keyshot_torch.odometry.backend import gravity_aligned_rotation
 from keyshot_torch.odometry.motion import essential_inliers, pnp_pose, rigid_motion_ransac, rigid_transform
 
@@ -19,7 +19,7 @@ def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 
     Not ``arccos((trace - 1) / 2)``: near 0 that turns a rounding of 1e-16 in the trace into 1e-8 rad.
     """
-    return float(np.degrees(np.linalg.norm(so3_log_batch(Ra.T @ Rb))))
+    return float(np.degrees(np.linalg.norm(so3_log(Ra.T @ Rb))))
 
 
 def _vector_angle_deg(a: np.ndarray, b: np.ndarray) -> float:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from keyshot_torch.errors import FormatError, InputError
-from keyshot_torch.geometry import quat_wxyz_to_matrix, so3_exp, so3_exp_batch, so3_log, so3_log_batch
+from keyshot_torch.geometry import quat_wxyz_to_matrix, so3_exp, so3_exp_batch, so3_log
 from keyshot_torch.synth.config import EurocPlaybackConfig, HandheldConfig
 from keyshot_torch.synth.handheld import handheld_investigation
 from keyshot_torch.synth.trajectory import ContinuousTrajectory, cut_labels, euroc_playback, room_bounds_enclosing
@@ -32,8 +32,8 @@ def test_batch_so3_matches_scalar_helpers_including_near_pi():
     vecs = np.concatenate([rng.normal(size=(20, 3)) * 1.2, [[np.pi - 1e-5, 0, 0], [0, 1e-9, 0], [0, 0, 3.0]]])
     R = so3_exp_batch(vecs)
     assert np.allclose(R, [so3_exp(v) for v in vecs], atol=1e-12)
-    assert np.allclose(so3_exp_batch(so3_log_batch(R)), R, atol=1e-9)
-    assert np.allclose(np.linalg.norm(so3_log_batch(R), axis=1), [np.linalg.norm(so3_log(m)) for m in R], atol=1e-8)
+    assert np.allclose(so3_exp_batch(so3_log(R)), R, atol=1e-9)
+    assert np.allclose(so3_log(R), [so3_log(m) for m in R], rtol=0, atol=1e-15)
 
 
 def test_velocity_and_acceleration_are_derivatives_of_position():
@@ -97,7 +97,7 @@ def test_from_samples_passes_through_its_key_poses():
     assert (traj.start_ns, traj.end_ns) == (t_ns[0], t_ns[-1])
     fitted = traj.pose(t_ns)
     assert np.abs(fitted[:, :3, 3] - keys[:, :3, 3]).max() < 1e-6
-    angles = np.linalg.norm(so3_log_batch(fitted[:, :3, :3].transpose(0, 2, 1) @ keys[:, :3, :3]), axis=1)
+    angles = np.linalg.norm(so3_log(fitted[:, :3, :3].transpose(0, 2, 1) @ keys[:, :3, :3]), axis=1)
     assert angles.max() < 1e-6
     # between the keys it follows the true motion: 1e-5 m inside; in the end intervals, where the spline
     # has no data beyond the last key, about 2 mm
@@ -187,7 +187,7 @@ def test_mh01_playback_follows_the_real_groundtruth():
     error = np.linalg.norm(traj.position(t_ns[keep]) - raw[keep, 1:4], axis=1)
     assert np.sqrt((error**2).mean()) < 3e-3  # smoothing removes jitter, not motion
     R_raw = quat_wxyz_to_matrix(raw[keep][:, [7, 4, 5, 6]])
-    angles = np.linalg.norm(so3_log_batch(traj.rotation(t_ns[keep]).transpose(0, 2, 1) @ R_raw), axis=1)
+    angles = np.linalg.norm(so3_log(traj.rotation(t_ns[keep]).transpose(0, 2, 1) @ R_raw), axis=1)
     assert np.degrees(angles).max() < 0.5
 
 

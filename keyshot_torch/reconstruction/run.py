@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import so3_exp, so3_log
+from ..geometry import interpolate_pose
 from ..sources.calibration import StereoRectifier
 from ..sources.euroc import EurocSequence
 from ..sources.trajectory_io import read_trajectory
@@ -50,10 +50,7 @@ def poses_at(trajectory: Trajectory, t_ns: np.ndarray, tolerance_ns: int,
             poses[k], found[k] = all_poses[best], True
         elif 0 < j < len(times) and int(times[j]) - int(times[j - 1]) <= max_gap_ns:
             f = (t - int(times[j - 1])) / (int(times[j]) - int(times[j - 1]))
-            T0, T1 = all_poses[j - 1], all_poses[j]
-            poses[k, :3, :3] = T0[:3, :3] @ so3_exp(f * so3_log(T0[:3, :3].T @ T1[:3, :3]))
-            poses[k, :3, 3] = (1 - f) * T0[:3, 3] + f * T1[:3, 3]
-            found[k] = True
+            poses[k], found[k] = interpolate_pose(all_poses[j - 1], all_poses[j], f), True
     return poses, found
 
 

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import InputError, ShapeError
-from ..geometry import so3_exp, so3_log
+from ..geometry import interpolate_pose
 from ..types import Camera
 from .config import RenderConfig
 from .scene import Landmarks, Scene
@@ -195,12 +195,7 @@ class Renderer:
             raise ShapeError(f"render_blurred: start {start.shape} and end {end.shape} poses differ in shape")
         count = self.config.motion_blur_samples
         fractions = np.linspace(0.0, 1.0, count) if count > 1 else np.array([0.5])
-        poses = np.tile(np.eye(4), (len(start), count, 1, 1))
-        for b, (T0, T1) in enumerate(zip(start, end)):
-            omega = so3_log(T0[:3, :3].T @ T1[:3, :3])
-            for k, f in enumerate(fractions):
-                poses[b, k, :3, :3] = T0[:3, :3] @ so3_exp(f * omega)
-                poses[b, k, :3, 3] = (1 - f) * T0[:3, 3] + f * T1[:3, 3]
+        poses = interpolate_pose(start[:, None], end[:, None], fractions[None, :])
         return self.render(poses, rng=rng, exposure=exposure)
 
     def _gains(self, batch: int, rng, exposure) -> np.ndarray:

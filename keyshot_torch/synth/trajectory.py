@@ -13,8 +13,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-from ..errors import FormatError, InputError, ShapeError
-from ..geometry import quat_wxyz_from_matrix, quat_wxyz_to_matrix, so3_exp_batch, so3_log_batch
+from ..errors import InputError, ShapeError
+from ..geometry import quat_wxyz_to_matrix, so3_exp_batch, so3_log
 from ..sources.trajectory_io import read_tum
 from ..types import Trajectory
 from .config import EurocPlaybackConfig
@@ -71,7 +71,7 @@ class ContinuousTrajectory:
         self._P = P
         self._C = C
         self._dP = np.diff(P, axis=0)
-        self._dlog = so3_log_batch(np.einsum("kji,kjl->kil", C[:-1], C[1:]))
+        self._dlog = so3_log(np.einsum("kji,kjl->kil", C[:-1], C[1:]))
 
     # ----------------------------------------------------------------------------------------- properties
     @property
@@ -219,7 +219,7 @@ class ContinuousTrajectory:
         traj = ContinuousTrajectory(int(t[0]), dt, positions, rotations, end_ns)
         for _ in range(iterations):
             R_fit = traj._rotation_terms(i, u)[0]
-            residual = so3_log_batch(np.einsum("nji,njk->nik", R_fit, T[:, :3, :3]))
+            residual = so3_log(np.einsum("nji,njk->nik", R_fit, T[:, :3, :3]))
             delta = solver.solve(B.T @ residual)
             rotations = rotations @ so3_exp_batch(delta)
             traj = ContinuousTrajectory(int(t[0]), dt, positions, rotations, end_ns)

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError, ShapeError
-from ..geometry import so3_exp, so3_log
+from ..geometry import interpolate_pose
 from ..sources.calibration import StereoRectifier
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..types import FrameObservation, StereoFrame, StereoRig
@@ -146,15 +146,10 @@ def interpolate_poses(t_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndarray,
                          f"outside it (tolerance {tolerance_ns} ns)")
     hi = np.clip(np.searchsorted(t_ns, query_ns), 0, len(t_ns) - 1)
     lo = np.maximum(hi - 1, 0)
-    out = np.empty((len(query_ns), 4, 4))
-    for k, (a, b, t) in enumerate(zip(lo, hi, query_ns)):
-        span = int(t_ns[b]) - int(t_ns[a])
-        s = float(np.clip((int(t) - int(t_ns[a])) / span, 0.0, 1.0)) if span > 0 else 0.0
-        Ta, Tb = poses[a], poses[b]
-        out[k] = np.eye(4)
-        out[k, :3, :3] = Ta[:3, :3] @ so3_exp(s * so3_log(Ta[:3, :3].T @ Tb[:3, :3]))
-        out[k, :3, 3] = (1 - s) * Ta[:3, 3] + s * Tb[:3, 3]
-    return out
+    span = t_ns[hi] - t_ns[lo]
+    fractions = np.where(span > 0, np.clip((query_ns - t_ns[lo]) / np.maximum(span, 1), 0.0, 1.0), 0.0)
+    poses = np.asarray(poses, float)
+    return interpolate_pose(poses[lo], poses[hi], fractions)
 
 
 def groundtruth_cam0_poses(sequence: EurocSequence, indices: np.ndarray | None = None,

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import ShapeError
+
 
 def quat_wxyz_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
     """Unit quaternions to rotation matrices.
@@ -145,6 +147,45 @@ def interpolate_pose(T0: np.ndarray, T1: np.ndarray, f) -> np.ndarray:
     out[..., :3, 3] = (1 - f[..., None]) * T0[..., :3, 3] + f[..., None] * T1[..., :3, 3]
     out[..., 3, 3] = 1.0
     return out
+
+
+def umeyama(source_xyz: np.ndarray, target_xyz: np.ndarray, weights: np.ndarray | None = None,
+            with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The similarity (``with_scale``) or rigid transform minimising ``sum_i w_i |target_i - (s R source_i + t)|^2``
+    (Umeyama 1991; Kabsch without scale).
+
+    Closed form: centre both sets on their weighted means (weights normalised to sum 1, uniform by default), take
+    the SVD of the weighted cross-covariance ``H = sum w_i a_i b_i^T = U diag(d) V^T`` (``a``, ``b`` the centred
+    source and target); ``R = V D U^T`` with ``D = diag(1, 1, det(V U^T))`` (a proper rotation where a reflection
+    would fit better), ``s = tr(diag(d) D) / sum w_i |a_i|^2`` (else 1), ``t = mean_target - s R mean_source``.
+
+    Shape: source_xyz, target_xyz ``(N, 3)`` with N >= 3, weights ``(N,)`` >= 0 -> R ``(3, 3)``, t ``(3,)``,
+    s float and the singular values ``d`` ``(3,)`` (descending; ``d[1]`` near 0 when the points are collinear
+    or coincident, the rotation about their line then being undetermined: the callers' degeneracy test).
+
+    Raises:
+        ShapeError: not two ``(N, 3)`` arrays of one shape, N < 3, or weights not ``(N,)``, non-negative and not
+            all zero.
+    """
+    source, target = np.asarray(source_xyz, float), np.asarray(target_xyz, float)
+    if source.ndim != 2 or source.shape[1] != 3 or target.shape != source.shape:
+        raise ShapeError(f"umeyama: expected two (N, 3) arrays of the same shape, got {source.shape} and "
+                         f"{target.shape}")
+    n = len(source)
+    if n < 3:
+        raise ShapeError(f"umeyama: expected at least 3 point pairs, got {n}")
+    w = np.ones(n) if weights is None else np.asarray(weights, float)
+    if w.shape != (n,) or np.any(w < 0) or not w.sum() > 0:
+        raise ShapeError(f"umeyama weights: expected ({n},) non-negative, not all zero")
+    w = w / w.sum()
+    mean_source, mean_target = w @ source, w @ target
+    centred_source = source - mean_source
+    H = centred_source.T @ ((target - mean_target) * w[:, None])
+    U, d, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    s = float(np.trace(np.diag(d) @ D) / (w @ np.sum(centred_source**2, axis=1))) if with_scale else 1.0
+    return R, mean_target - s * R @ mean_source, s, d
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:

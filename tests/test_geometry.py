@@ -11,6 +11,7 @@ from keyshot_torch.geometry import (
     so3_exp,
     so3_exp_batch,
     so3_log,
+    umeyama,
 )
 from keyshot_torch.types import ImuSamples, Trajectory
 
@@ -105,6 +106,36 @@ def test_interpolate_pose_is_linear_in_translation():
     assert np.allclose(T[:3, :3], so3_exp(np.array([0.0, 0.0, 0.5])))
     batch = interpolate_pose(np.stack([T0, T1]), np.stack([T1, T0]), np.array([0.0, 0.0]))
     assert np.array_equal(batch, np.stack([T0, T1]))
+
+
+def test_umeyama_weighted_and_scaled():
+    rng = np.random.default_rng(4)
+    source = rng.normal(size=(40, 3))
+    R_true, t_true = so3_exp(np.array([0.4, -1.0, 2.0])), np.array([0.5, 1.0, -2.0])
+    target = 2.5 * source @ R_true.T + t_true
+    R, t, s, d = umeyama(source, target, with_scale=True)
+    assert np.allclose(R, R_true, atol=1e-12) and np.allclose(t, t_true, atol=1e-12)
+    assert s == pytest.approx(2.5, abs=1e-12) and d.shape == (3,) and d[0] >= d[1] >= d[2] >= 0
+    assert umeyama(source, target)[2] == 1.0
+    # an outlier with weight 0 has no say; uniform weights equal no weights
+    spoiled = target.copy()
+    spoiled[0] += 100.0
+    weights = np.ones(40)
+    weights[0] = 0.0
+    R_w, t_w, s_w, _ = umeyama(source, spoiled, weights, with_scale=True)
+    assert np.allclose(R_w, R_true, atol=1e-12) and s_w == pytest.approx(2.5, abs=1e-12)
+    np.testing.assert_allclose(umeyama(source, target, np.full(40, 3.0))[0], umeyama(source, target)[0],
+                               atol=1e-15)
+    # collinear points: the second singular value vanishes (the callers' degeneracy test)
+    line = np.outer(np.arange(10.0), [1.0, 2.0, 0.5])
+    d = umeyama(line, line)[3]
+    assert d[1] < 1e-12 * d[0]
+    with pytest.raises(ShapeError, match="at least 3"):
+        umeyama(source[:2], target[:2])
+    with pytest.raises(ShapeError, match="weights"):
+        umeyama(source, target, -weights)
+    with pytest.raises(ShapeError, match="same shape"):
+        umeyama(source, target[:5])
 
 
 def test_look_at_points_z_at_target():

@@ -30,6 +30,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError, ShapeError
+from ..geometry import umeyama
 from ..types import Trajectory
 
 Alignment = Literal["none", "se3", "sim3", "posyaw"]
@@ -195,20 +196,10 @@ def align_umeyama(source_xyz: np.ndarray, target_xyz: np.ndarray,
             (``1e-12`` of the largest), so a scaled-down collinear set is rejected too.
     """
     source, target = _check_point_pairs(source_xyz, target_xyz, minimum=3, what="Umeyama alignment")
-    mean_source, mean_target = source.mean(axis=0), target.mean(axis=0)
-    centred_source, centred_target = source - mean_source, target - mean_target
-    covariance = centred_target.T @ centred_source / len(source)
-    U, d, Vt = np.linalg.svd(covariance)
+    R, t, s, d = umeyama(source, target, with_scale=with_scale)
     if not d[1] > _DEGENERATE_RATIO * d[0]:
         raise InputError(f"Umeyama alignment: the {len(source)} positions are collinear or coincident "
                          f"(covariance singular values {d}); the rotation is undetermined")
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1.0  # a reflection would fit better: take the best proper rotation (Kabsch)
-    R = U @ S @ Vt
-    variance_source = float(np.sum(centred_source**2)) / len(source)
-    s = float(np.trace(np.diag(d) @ S) / variance_source) if with_scale else 1.0
-    t = mean_target - s * R @ mean_source
     return R, t, s
 
 

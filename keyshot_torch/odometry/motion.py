@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from ..errors import ShapeError
+from ..geometry import umeyama
 from .config import OdometryConfig
 
 
@@ -54,27 +55,14 @@ def _check_pairs(name: str, a: np.ndarray, b: np.ndarray, dim: int) -> tuple[np.
 
 def rigid_transform(source_xyz: np.ndarray, target_xyz: np.ndarray,
                     weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The rotation and translation minimising ``sum_i w_i |target_i - (R source_i + t)|^2``.
-
-    Closed form: centre both sets on their weighted means, take the SVD of the weighted cross-covariance
-    ``H = sum w_i s_i t_i^T = U S V^T``; ``R = V diag(1, 1, det(V U^T)) U^T`` (the sign keeps a proper
-    rotation), ``t = mean_target - R mean_source``.
+    """The rotation and translation minimising ``sum_i w_i |target_i - (R source_i + t)|^2``
+    (:func:`~keyshot_torch.geometry.umeyama` without scale).
 
     Shape: source_xyz, target_xyz ``(N, 3)`` with N >= 3, weights ``(N,)`` >= 0 -> R ``(3, 3)``, t ``(3,)``.
+    Raises ShapeError for other shapes, fewer than 3 pairs, or negative or all-zero weights.
     """
-    source_xyz, target_xyz = _check_pairs("rigid_transform", source_xyz, target_xyz, 3)
-    if len(source_xyz) < 3:
-        raise ShapeError(f"rigid_transform: expected at least 3 point pairs, got {len(source_xyz)}")
-    w = np.ones(len(source_xyz)) if weights is None else np.asarray(weights, float)
-    if w.shape != (len(source_xyz),) or np.any(w < 0) or not w.sum() > 0:
-        raise ShapeError(f"rigid_transform weights: expected ({len(source_xyz)},) non-negative, not all zero")
-    w = w / w.sum()
-    mean_source, mean_target = w @ source_xyz, w @ target_xyz
-    H = (source_xyz - mean_source).T @ ((target_xyz - mean_target) * w[:, None])
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
-    R = Vt.T @ D @ U.T
-    return R, mean_target - R @ mean_source
+    R, t, _, _ = umeyama(source_xyz, target_xyz, weights)
+    return R, t
 
 
 def rigid_motion_ransac(source_xyz: np.ndarray, target_xyz: np.ndarray, tolerance_m: float | np.ndarray,

@@ -1,4 +1,5 @@
-"""Small rigid-body helpers in numpy (quaternions are Hamilton, ``w`` first unless named otherwise)."""
+"""Small rigid-body helpers in numpy (quaternions are Hamilton, ``w`` first unless named otherwise) and the
+3 x 3 image balance grid shared by the geometric selector and the learned policy's features."""
 from __future__ import annotations
 
 import numpy as np
@@ -202,3 +203,62 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarr
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
     return T
 
+
+GRID = 3
+"""The balance grid is GRID x GRID cells over the image."""
+
+INVALID = -1
+"""The cell of a point whose pixel is not finite."""
+
+
+def grid_cells(uv: np.ndarray, image_size: tuple[int, int], grid: int = GRID) -> np.ndarray:
+    """Row-major cell index ``row * grid + col`` of each pixel position; points outside go to the border cell.
+
+    Shape: uv ``(K, 2)`` -> ``(K,)`` int64 (:data:`INVALID` where uv is not finite).
+    """
+    width, height = image_size
+    uv = np.asarray(uv, dtype=float)
+    col, row = uv[:, 0] * (grid / width), uv[:, 1] * (grid / height)
+    finite = np.isfinite(col) & np.isfinite(row)
+    all_finite = bool(finite.all())
+    if not all_finite:
+        col, row = np.where(finite, col, 0.0), np.where(finite, row, 0.0)
+    col = np.minimum(np.maximum(col.astype(np.int64), 0), grid - 1)  # truncation == floor for col >= 0
+    row = np.minimum(np.maximum(row.astype(np.int64), 0), grid - 1)
+    cells = row * grid + col
+    if not all_finite:
+        cells[~finite] = INVALID
+    return cells
+
+
+def cell_counts(cells: np.ndarray, weights: np.ndarray | None = None, grid: int = GRID) -> np.ndarray:
+    """Per-cell sums of ``weights`` (default: counts) of :func:`grid_cells` indices; invalid cells are left out.
+
+    Shape: cells ``(K,)``, weights ``(K,)`` -> ``(grid, grid)`` (row, column), int64 counts or float sums.
+    """
+    cells = np.asarray(cells, dtype=np.int64)
+    valid = cells != INVALID
+    if not valid.all():
+        cells, weights = cells[valid], None if weights is None else np.asarray(weights)[valid]
+    return np.bincount(cells, weights=weights, minlength=grid * grid).reshape(grid, grid)
+
+
+def balance_distance(counts: np.ndarray) -> float:
+    """Distance (in cells) from the centre cell of the count-weighted centre of gravity of a square count grid.
+
+    Cell centres sit at coordinates ``0 .. grid - 1`` along rows and columns, so on the 3 x 3 grid the distance
+    runs from 0 to ``sqrt(2)``. NaN when all counts are zero: nothing has no centre of gravity, and the geometric
+    selector ranks such a frame last among its balance candidates (the learned policy's feature maps it to 0, a
+    finite input, like its other degenerate cases).
+
+    Shape: ``(grid, grid)`` (row, column) -> scalar.
+    """
+    counts = np.asarray(counts, dtype=float)
+    total = counts.sum()
+    if total <= 0:
+        return float("nan")
+    coords = np.arange(counts.shape[0], dtype=float)
+    row = (counts.sum(axis=1) @ coords) / total
+    col = (counts.sum(axis=0) @ coords) / total
+    centre = (counts.shape[0] - 1) / 2
+    return float(np.hypot(row - centre, col - centre))

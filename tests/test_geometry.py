@@ -3,6 +3,9 @@ import pytest
 
 from keyshot_torch.errors import ShapeError
 from keyshot_torch.geometry import (
+    balance_distance,
+    cell_counts,
+    grid_cells,
     interpolate_pose,
     look_at,
     quat_wxyz_from_matrix,
@@ -136,6 +139,20 @@ def test_umeyama_weighted_and_scaled():
         umeyama(source, target, -weights)
     with pytest.raises(ShapeError, match="same shape"):
         umeyama(source, target[:5])
+
+
+def test_balance_grid_cells_counts_and_distance():
+    uv = np.array([[10.0, 10.0], [376.0, 240.0], [751.0, 479.0], [-5.0, 500.0], [np.nan, 1.0]])
+    cells = grid_cells(uv, (752, 480))
+    assert cells.tolist() == [0, 4, 8, 6, -1]
+    assert cell_counts(cells).tolist() == [[1, 0, 0], [0, 1, 0], [1, 0, 1]]
+    weighted = cell_counts(cells, np.array([1.0, 2.0, 3.0, 4.0, 100.0]))
+    assert weighted.tolist() == [[1.0, 0, 0], [0, 2.0, 0], [4.0, 0, 3.0]]
+    assert np.isnan(balance_distance(np.zeros((3, 3)))), "an empty grid has no centre of gravity"
+    corner = np.zeros((3, 3))
+    corner[2, 2] = 5
+    assert balance_distance(corner) == pytest.approx(np.sqrt(2))
+    assert balance_distance(np.ones((3, 3))) == 0
 
 
 def test_look_at_points_z_at_target():

@@ -9,7 +9,8 @@ import pytest
 from keyshot_torch.errors import InputError
 from keyshot_torch.selectors import GeometricConfig, GeometricSelector, make_selector, run_selector
 from keyshot_torch.selectors.geometric import change_threshold
-from keyshot_torch.selectors.zones import balance_distance, grid_cells, ind_zones, tangent_basis
+from keyshot_torch.geometry import balance_distance, grid_cells
+from keyshot_torch.selectors.zones import ind_zones, tangent_basis
 from keyshot_torch.types import FrameObservation, ImuSamples
 
 from selector_worlds import (ImuModel, id_frame, jolt_offset, make_sequence, orbit_path, prism_world,

@@ -23,7 +23,8 @@ both (by id), and pixel quantities are divided by the image diagonal so that the
     ``log sqrt|det A|`` (approach or retreat) and the in-plane rotation (rad) of that affine map.
 ``balance_distance``
     the matched points counted in a 3 x 3 grid over the image at t, weighted by their residual parallax: distance
-    (in cells) of the centre of gravity from the centre cell, 0 to ``sqrt(2)``.
+    (in cells) of the centre of gravity from the centre cell, 0 to ``sqrt(2)`` (the geometric selector's
+    :func:`~keyshot_torch.geometry.balance_distance`; 0 where that is undefined: no parallax at all).
 ``grid_entropy``
     entropy of the matched points' 3 x 3 grid distribution over ``log 9``: 1 when spread evenly, 0 when all in
     one cell.
@@ -59,7 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import so3_exp, so3_log
+from ..geometry import GRID, balance_distance, cell_counts, grid_cells, so3_exp, so3_log
 from ..types import FrameObservation
 
 FEATURE_NAMES: tuple[str, ...] = (
@@ -90,7 +91,6 @@ POLICY_VERSION = 1
 """Version of the policy contract: feature definitions and order, model inputs and outputs."""
 
 MIN_AFFINE_POINTS = 6
-GRID = 3
 
 
 @dataclass
@@ -143,25 +143,6 @@ def affine_residuals(uv_from: np.ndarray, uv_to: np.ndarray) -> tuple[np.ndarray
     log_scale = 0.5 * math.log(det) if det > 1e-12 else 0.0
     rotation = math.atan2(A[1, 0] - A[0, 1], A[0, 0] + A[1, 1])
     return residuals, log_scale, rotation
-
-
-def _grid_counts(uv: np.ndarray, image_size: tuple[int, int], weights: np.ndarray | None = None) -> np.ndarray:
-    """``(GRID, GRID)`` (row, column) sums of ``weights`` (default 1) of the points in each image cell."""
-    width, height = image_size
-    col = np.clip((uv[:, 0] * (GRID / width)).astype(np.int64), 0, GRID - 1)
-    row = np.clip((uv[:, 1] * (GRID / height)).astype(np.int64), 0, GRID - 1)
-    return np.bincount(row * GRID + col, weights=weights, minlength=GRID * GRID).reshape(GRID, GRID)
-
-
-def _balance_distance(counts: np.ndarray) -> float:
-    total = counts.sum()
-    if total <= 0:
-        return 0.0
-    coords = np.arange(GRID, dtype=float)
-    row = counts.sum(axis=1) @ coords / total
-    col = counts.sum(axis=0) @ coords / total
-    centre = (GRID - 1) / 2
-    return float(math.hypot(row - centre, col - centre))
 
 
 def _entropy(counts: np.ndarray) -> float:
@@ -293,10 +274,12 @@ class PolicyFeatureExtractor:
         else:
             parallax, log_scale, rotation = displacement, 0.0, 0.0
         median, p90 = _quantiles(parallax, (0.5, 0.9))
+        cells = grid_cells(tracks.uv[it], image_size)
+        balance = balance_distance(cell_counts(cells, parallax))
         values.update(displacement_mean=float(displacement.mean()), parallax_median=float(median),
                       parallax_p90=float(p90), affine_log_scale=log_scale, affine_rotation=rotation,
-                      balance_distance=_balance_distance(_grid_counts(tracks.uv[it], image_size, parallax)),
-                      grid_entropy=_entropy(_grid_counts(tracks.uv[it], image_size)))
+                      balance_distance=0.0 if math.isnan(balance) else balance,  # no parallax at all
+                      grid_entropy=_entropy(cell_counts(cells)))
         return values
 
     @staticmethod

@@ -4,7 +4,7 @@ For frame t and the last key-frame K, the ``M_t`` map points seen in both are co
 (:mod:`keyshot_torch.selectors.zones`); ``C_t`` of them changed zone. A frame *passes* when ``C_t > T_t``
 (:func:`change_threshold`). With balance on, the first passing frame opens a candidate window of
 ``balance_window`` further frames; when the window closes, the passing frame whose changed points are best centred
-in the image (3 x 3 grid, :func:`~keyshot_torch.selectors.zones.balance_distance`) becomes the key-frame and the
+in the image (3 x 3 grid, :func:`~keyshot_torch.geometry.balance_distance`) becomes the key-frame and the
 frames after it are re-examined against it. Independently, :class:`ImuTrigger` takes a key-frame on a change of
 acceleration. Each part is switched by :class:`GeometricConfig` for ablations.
 
@@ -26,9 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import balance_distance
 from ..types import Decision, FrameObservation, ImuSamples
 from .base import FIRST, Selector, keyframe, non_key
-from .zones import ZoneRecord, balance_distance, compare_zones, empty_record, zone_record
+from .zones import ZoneRecord, compare_zones, empty_record, zone_record
 
 
 @dataclass(frozen=True)

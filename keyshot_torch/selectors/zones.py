@@ -17,12 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import GRID, INVALID, cell_counts, grid_cells
 from ..types import FrameObservation
-
-GRID = 3
-"""The balance grid is GRID x GRID cells over the image."""
-
-INVALID = -1
 
 
 def tangent_basis(normals_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,44 +72,6 @@ def _safe_unit(n: np.ndarray, valid: np.ndarray) -> np.ndarray:
     out = np.tile([0.0, 0.0, 1.0], (len(n), 1))
     out[valid] = n[valid] / np.linalg.norm(n[valid], axis=1, keepdims=True)
     return out
-
-
-def grid_cells(uv: np.ndarray, image_size: tuple[int, int], grid: int = GRID) -> np.ndarray:
-    """Row-major cell index ``row * grid + col`` of each pixel position; points outside go to the border cell.
-
-    Shape: uv ``(K, 2)`` -> ``(K,)`` int64 (``-1`` where uv is not finite).
-    """
-    width, height = image_size
-    uv = np.asarray(uv, dtype=float)
-    col, row = uv[:, 0] * (grid / width), uv[:, 1] * (grid / height)
-    finite = np.isfinite(col) & np.isfinite(row)
-    all_finite = bool(finite.all())
-    if not all_finite:
-        col, row = np.where(finite, col, 0.0), np.where(finite, row, 0.0)
-    col = np.minimum(np.maximum(col.astype(np.int64), 0), grid - 1)  # truncation == floor for col >= 0
-    row = np.minimum(np.maximum(row.astype(np.int64), 0), grid - 1)
-    cells = row * grid + col
-    if not all_finite:
-        cells[~finite] = INVALID
-    return cells
-
-
-def balance_distance(cell_counts: np.ndarray) -> float:
-    """Distance from the centre cell (1, 1) of the count-weighted centre of gravity of a 3 x 3 count matrix.
-
-    Cell centres sit at coordinates (0, 1, 2) along rows and columns. NaN when all counts are zero.
-
-    Shape: ``(3, 3)`` (row, column) -> scalar.
-    """
-    counts = np.asarray(cell_counts, dtype=float)
-    total = counts.sum()
-    if total <= 0:
-        return float("nan")
-    coords = np.arange(counts.shape[0], dtype=float)
-    row = (counts.sum(axis=1) @ coords) / total
-    col = (counts.sum(axis=0) @ coords) / total
-    centre = (counts.shape[0] - 1) / 2
-    return float(np.hypot(row - centre, col - centre))
 
 
 @dataclass(frozen=True)
@@ -184,5 +142,4 @@ def compare_zones(key: ZoneRecord, current: ZoneRecord, beyond: int) -> ZoneComp
     key_zones = key.zones[pos]
     changed = matched & (key_zones != current.zones)
     zoned = matched & ((key_zones != beyond) | (current.zones != beyond))
-    counts = np.bincount(current.cells[changed], minlength=GRID * GRID).reshape(GRID, GRID)
-    return ZoneComparison(int(matched.sum()), int(changed.sum()), int(zoned.sum()), counts)
+    return ZoneComparison(int(matched.sum()), int(changed.sum()), int(zoned.sum()), cell_counts(current.cells[changed]))

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from keyshot_torch.errors import FormatError, InputError, ShapeError
-from keyshot_torch.policy.features import FEATURE_NAMES, POLICY_VERSION, PolicyFeatureExtractor
+from keyshot_torch.geometry import balance_distance, cell_counts, grid_cells
+from keyshot_torch.policy.features import FEATURE_NAMES, POLICY_VERSION, PolicyFeatureExtractor, affine_residuals
 from keyshot_torch.policy.model import KeyframePolicyNet, StreamingPolicy
 from keyshot_torch.policy.runtime import (INPUT_NAMES, META_CONFIG_HASH, META_FEATURE_NAMES, META_MEAN,
                                           META_STATE_SIZE, META_STD, META_VERSION, OUTPUT_NAMES, OnnxPolicy,
@@ -102,6 +103,19 @@ def test_depth_dependent_motion_is_parallax_and_its_balance():
     symmetric = key_then(obs(0, uv), obs(1, moved))
     assert symmetric["balance_distance"] == pytest.approx(0.0, abs=1e-6)
     assert corner["balance_distance"] > 0.3  # the parallax-weighted centre of gravity leans to the corner
+
+
+def test_balance_is_the_selectors_measure_and_zero_without_parallax():
+    uv = grid_points()
+    moved = uv.copy()
+    moved[(uv[:, 0] > 2 * SIZE[0] / 3) & (uv[:, 1] < SIZE[1] / 3)] += [12.0, 0.0]
+    f = key_then(obs(0, uv), obs(1, moved))
+    parallax = affine_residuals(uv / DIAGONAL, moved / DIAGONAL)[0]
+    expected = balance_distance(cell_counts(grid_cells(moved, SIZE), parallax))  # the geometric selector's
+    assert f["balance_distance"] == pytest.approx(expected, abs=1e-6) and expected > 0.3  # features are float32
+    # too few points for the affine map and no motion: no parallax, an empty grid (NaN for the selector), 0 here
+    still = key_then(obs(0, uv[:3]), obs(1, uv[:3]))
+    assert still["balance_distance"] == 0.0 and np.isnan(balance_distance(np.zeros((3, 3))))
 
 
 def test_lost_and_new_points():

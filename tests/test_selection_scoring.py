@@ -15,6 +15,7 @@ from keyshot_torch.evaluation.selection import (
     keyframe_tolerance_match,
     keyshot_coverage,
     load_labels,
+    precision_recall_f1,
     revisit_scores,
     rules_of,
     true_boundaries,
@@ -314,3 +315,12 @@ def test_score_with_baselines_on_a_video(tmp_path):
     assert by_method["PySceneDetect content"].keyframes == 3
     assert by_method["key-shot (ours)"].boundaries["segments"] == (0.0, 0.0, 0.0)
     assert by_method["key-shot (ours)"].revisits == (1.0, 1.0)
+
+
+def test_precision_recall_f1_and_its_empty_sets():
+    assert precision_recall_f1(3, 4, 6) == pytest.approx((0.75, 0.5, 0.6))
+    assert precision_recall_f1(0, 0, 0) == (1.0, 1.0, 1.0)  # nothing claimed, nothing to find
+    assert precision_recall_f1(0, 0, 5) == (1.0, 0.0, 0.0)
+    assert precision_recall_f1(0, 5, 0) == (0.0, 1.0, 0.0)
+    assert precision_recall_f1(0, 2, 2) == (0.0, 0.0, 0.0)
+    assert precision_recall_f1(2.0, 2.0, 4.0) == pytest.approx((1.0, 0.5, 2 / 3))  # counts as floats (training)

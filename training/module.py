@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from keyshot_torch.evaluation.selection import precision_recall_f1
 from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import PolicyBundle, TorchPolicy
 
@@ -75,9 +76,7 @@ class PolicyModule(L.LightningModule):
 
     def on_validation_epoch_end(self) -> None:
         tp, fp, fn = self._counts.tolist()
-        precision = tp / (tp + fp) if tp + fp else 1.0
-        recall = tp / (tp + fn) if tp + fn else 1.0
-        f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+        precision, recall, f1 = precision_recall_f1(tp, tp + fp, tp + fn)
         self.log_dict({"val/precision": precision, "val/recall": recall, "val/f1": f1})
 
     def configure_optimizers(self):

@@ -31,6 +31,7 @@ from lightning.pytorch.loggers import CSVLogger
 
 from keyshot_torch.config import from_dict, load_yaml, save_config
 from keyshot_torch.errors import InputError
+from keyshot_torch.evaluation.selection import precision_recall_f1
 from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import save_bundle
 from keyshot_torch.files import staged_directory
@@ -79,9 +80,7 @@ def _pooled(scores: list[dict]) -> dict:
     matched = sum(s["matched"] for s in scores)
     predicted = sum(s["keyframes"] for s in scores)
     true = sum(s["teacher_keyframes"] for s in scores)
-    precision = matched / predicted if predicted else 1.0
-    recall = matched / true if true else 1.0
-    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    precision, recall, f1 = precision_recall_f1(matched, predicted, true)
     return {"f1": f1, "precision": precision, "recall": recall, "keyframes": predicted, "teacher_keyframes": true,
             "count_error": predicted / true - 1 if true else 0.0, "sequences": len(scores)}
 

@@ -55,7 +55,10 @@ def _frames(values: Iterable[int], name: str) -> np.ndarray:
     return array
 
 
-def _precision_recall_f1(matched: int, predicted: int, true: int) -> tuple[float, float, float]:
+def precision_recall_f1(matched: float, predicted: float, true: float) -> tuple[float, float, float]:
+    """``(precision, recall, f1)`` of ``matched`` hits among ``predicted`` claims and ``true`` targets, with the
+    empty-set rules of the module docstring (precision 1 without claims, recall 1 without targets, F1 0 when both
+    are 0)."""
     precision = matched / predicted if predicted else 1.0
     recall = matched / true if true else 1.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
@@ -82,7 +85,7 @@ def keyframe_tolerance_match(predicted: Iterable[int], true: Iterable[int], tole
         forbidden_cost = (tolerance + 1.0) * (min(pred.size, truth.size) + 1)
         rows, cols = linear_sum_assignment(np.where(allowed, distance, forbidden_cost))
         pairs = sorted((int(pred[r]), int(truth[c])) for r, c in zip(rows, cols) if allowed[r, c])
-    precision, recall, f1 = _precision_recall_f1(len(pairs), pred.size, truth.size)
+    precision, recall, f1 = precision_recall_f1(len(pairs), pred.size, truth.size)
     return MatchScore(precision, recall, f1, tuple(pairs), int(pred.size), int(truth.size))
 
 
@@ -247,7 +250,5 @@ def revisit_scores(loop_closures: Sequence, labels: dict, merge_gap: int = 10) -
         if previous is None or frame - previous > merge_gap:
             false_runs += 1
         previous = frame
-    detections = len(found) + false_runs
-    precision = len(found) / detections if detections else 1.0
-    recall = len(found) / len(revisits) if revisits else 1.0
+    precision, recall, _ = precision_recall_f1(len(found), len(found) + false_runs, len(revisits))
     return precision, recall

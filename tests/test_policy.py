@@ -336,6 +336,22 @@ def test_onnx_policy_runs_a_graph_with_valid_metadata(home):
     assert policy.config_hash == "abc" and policy.state_size == 4
 
 
+def test_both_runtimes_share_the_contract_state_and_step(home):
+    tiny_onnx(home / "ok.onnx", good_metadata())
+    runtimes = (OnnxPolicy(home / "ok.onnx"), TorchPolicy(StreamingPolicy(KeyframePolicyNet(hidden_size=4),
+                                                                          torch.zeros(F), torch.ones(F))))
+    x = np.full((3, F), 0.25, dtype=np.float32)
+    for policy in runtimes:
+        assert policy.feature_names == FEATURE_NAMES and policy.state_size == 4
+        assert policy.initial_state().shape == (4,) and policy.initial_state(3).shape == (3, 4)
+        assert not policy.initial_state(3).any() and policy.initial_state().dtype == np.float32
+        p_none, h_none = policy.step(x)
+        p_zero, h_zero = policy.step(x, policy.initial_state(3))
+        assert np.array_equal(p_none, p_zero) and np.array_equal(h_none, h_zero)
+        with pytest.raises(ShapeError, match="state must be"):
+            policy.step(x, np.zeros((2, 4)))
+
+
 @pytest.mark.parametrize("changes, error, message", [
     ({META_FEATURE_NAMES: json.dumps(["tracked_fraction", "parallax_median"])}, InputError, "missing"),
     ({META_VERSION: str(POLICY_VERSION + 1)}, InputError, "version"),

@@ -15,6 +15,7 @@ build's raise :class:`InputError` naming the file and the difference.
 from __future__ import annotations
 
 import json
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -150,17 +151,12 @@ def _unbatched(probability: np.ndarray, state: np.ndarray, single: bool):
     return (float(probability[0]), state[0]) if single else (probability, state)
 
 
-class TorchPolicy:
-    """A policy run by torch. Build it from a :class:`StreamingPolicy` or load a policy file (:meth:`load`)."""
+class _Policy(ABC):
+    """What both runtimes share: the feature contract, the state and the step. A subclass sets ``state_size`` and
+    runs one batch in :meth:`_run`."""
 
-    def __init__(self, policy: StreamingPolicy):
-        self.policy = policy.eval()
-        self.state_size = policy.model.hidden_size
-        self.feature_names = FEATURE_NAMES
-
-    @classmethod
-    def load(cls, path: str | Path) -> "TorchPolicy":
-        return cls(read_bundle(path).build())
+    feature_names = FEATURE_NAMES
+    state_size: int
 
     def initial_state(self, batch: int | None = None) -> np.ndarray:
         """Shape: ``(H,)``, or ``(batch, H)``."""
@@ -169,12 +165,32 @@ class TorchPolicy:
     def step(self, features, state=None):
         """One frame: ``(F,)`` -> ``(float, (H,))``, or ``(B, F)`` -> ``((B,), (B, H))``."""
         x, h, single = _batched(features, state, self.state_size)
+        probability, h = self._run(x, h)
+        return _unbatched(probability, h, single)
+
+    @abstractmethod
+    def _run(self, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Shape: x ``(B, F)``, h ``(B, H)`` float32 -> probability ``(B,)``, state ``(B, H)``."""
+
+
+class TorchPolicy(_Policy):
+    """A policy run by torch. Build it from a :class:`StreamingPolicy` or load a policy file (:meth:`load`)."""
+
+    def __init__(self, policy: StreamingPolicy):
+        self.policy = policy.eval()
+        self.state_size = policy.model.hidden_size
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TorchPolicy":
+        return cls(read_bundle(path).build())
+
+    def _run(self, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
-            probability, h = self.policy(torch.from_numpy(x), torch.from_numpy(h))
-        return _unbatched(probability.numpy(), h.numpy(), single)
+            probability, state = self.policy(torch.from_numpy(x), torch.from_numpy(h))
+        return probability.numpy(), state.numpy()
 
 
-class OnnxPolicy:
+class OnnxPolicy(_Policy):
     """A policy run by onnxruntime from an exported ``.onnx`` (see :func:`export.onnx.export_policy`).
 
     Attributes from the metadata: ``feature_names``, ``version``, ``mean``, ``std``, ``config_hash``,
@@ -212,7 +228,6 @@ class OnnxPolicy:
             raise FormatError(path, f"expected inputs {list(INPUT_NAMES)} and outputs {list(OUTPUT_NAMES)}, "
                                     f"got {inputs} and {outputs}")
         self.path = path
-        self.feature_names = FEATURE_NAMES
         self.version = int(meta[META_VERSION])
         self.config_hash = meta[META_CONFIG_HASH]
 
@@ -220,14 +235,9 @@ class OnnxPolicy:
     def load(cls, path: str | Path) -> "OnnxPolicy":
         return cls(path)
 
-    def initial_state(self, batch: int | None = None) -> np.ndarray:
-        return np.zeros((self.state_size,) if batch is None else (batch, self.state_size), dtype=np.float32)
-
-    def step(self, features, state=None):
-        """One frame: ``(F,)`` -> ``(float, (H,))``, or ``(B, F)`` -> ``((B,), (B, H))``."""
-        x, h, single = _batched(features, state, self.state_size)
-        probability, h = self.session.run(list(OUTPUT_NAMES), {INPUT_NAMES[0]: x, INPUT_NAMES[1]: h})
-        return _unbatched(probability, h, single)
+    def _run(self, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        probability, state = self.session.run(list(OUTPUT_NAMES), {INPUT_NAMES[0]: x, INPUT_NAMES[1]: h})
+        return probability, state
 
 
 def load_policy(path: str | Path, runtime: str | None = None) -> TorchPolicy | OnnxPolicy:

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from ..errors import InputError, ShapeError
-from ..geometry import quat_wxyz_to_matrix, so3_exp_batch, so3_log
+from ..geometry import poses_from_xyz_quat, so3_exp_batch, so3_log
 from ..sources.trajectory_io import read_tum
 from ..types import Trajectory
 from .config import EurocPlaybackConfig
@@ -258,9 +258,7 @@ def euroc_playback(config: EurocPlaybackConfig, path: Path,
     if keep.sum() < 4 or (t_ns[keep][-1] - t_ns[keep][0]) * 1e-9 < 2 * knot_spacing_s:
         raise InputError(f"{path}: euroc.duration_s = {config.duration_s} s holds too few poses "
                          f"({keep.sum()}); expected at least {2 * knot_spacing_s} s")
-    T = np.tile(np.eye(4), (int(keep.sum()), 1, 1))
-    T[:, :3, :3] = quat_wxyz_to_matrix(quat_wxyz[keep])
-    T[:, :3, 3] = positions[keep]
+    T = poses_from_xyz_quat(positions[keep], quat_wxyz[keep])
     return ContinuousTrajectory.from_samples(t_ns[keep], T, knot_spacing_s=knot_spacing_s)
 
 

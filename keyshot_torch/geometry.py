@@ -161,8 +161,9 @@ def umeyama(source_xyz: np.ndarray, target_xyz: np.ndarray, weights: np.ndarray 
     would fit better), ``s = tr(diag(d) D) / sum w_i |a_i|^2`` (else 1), ``t = mean_target - s R mean_source``.
 
     Shape: source_xyz, target_xyz ``(N, 3)`` with N >= 3, weights ``(N,)`` >= 0 -> R ``(3, 3)``, t ``(3,)``,
-    s float and the singular values ``d`` ``(3,)`` (descending; ``d[1]`` near 0 when the points are collinear
-    or coincident, the rotation about their line then being undetermined: the callers' degeneracy test).
+    s float (NaN with scale when the source points coincide) and the singular values ``d`` ``(3,)`` (descending;
+    ``d[1]`` near 0 when the points are collinear or coincident, the rotation about their line then being
+    undetermined: the callers' degeneracy test).
 
     Raises:
         ShapeError: not two ``(N, 3)`` arrays of one shape, N < 3, or weights not ``(N,)``, non-negative and not
@@ -185,7 +186,10 @@ def umeyama(source_xyz: np.ndarray, target_xyz: np.ndarray, weights: np.ndarray 
     U, d, Vt = np.linalg.svd(H)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
     R = Vt.T @ D @ U.T
-    s = float(np.trace(np.diag(d) @ D) / (w @ np.sum(centred_source**2, axis=1))) if with_scale else 1.0
+    s = 1.0
+    if with_scale:
+        variance = float(w @ np.sum(centred_source**2, axis=1))
+        s = float(np.trace(np.diag(d) @ D) / variance) if variance > 0 else float("nan")
     return R, mean_target - s * R @ mean_source, s, d
 
 

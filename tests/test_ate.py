@@ -1,6 +1,8 @@
 """ATE / RPE on synthetic trajectories with known answers: association rules, alignments, metrics, errors."""
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -255,6 +257,11 @@ def test_too_few_poses_and_degenerate_positions_are_input_errors():
     line = Trajectory(ref.t_ns[:n], np.outer(np.arange(n), [1.0, 2.0, 0.5]), ref.orientations_quat_wxyz[:n])
     with pytest.raises(InputError, match="collinear"):
         ate(line, line, align="se3")
+    still = Trajectory(ref.t_ns[:n], np.ones((n, 3)), ref.orientations_quat_wxyz[:n])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the degeneracy is an InputError, not a 0 / 0 warning first
+        with pytest.raises(InputError, match="coincident"):
+            ate(line, still, align="sim3")  # the estimate (the source) stands still
     assert ate(line, transform_trajectory(line, rotation_z(1.0), np.ones(3)), align="posyaw").rmse < 1e-12
     vertical = Trajectory(ref.t_ns[:n], np.outer(np.arange(n), [0.0, 0.0, 1.0]), ref.orientations_quat_wxyz[:n])
     with pytest.raises(InputError, match="no x-y extent"):

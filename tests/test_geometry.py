@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 
@@ -133,6 +135,10 @@ def test_umeyama_weighted_and_scaled():
     line = np.outer(np.arange(10.0), [1.0, 2.0, 0.5])
     d = umeyama(line, line)[3]
     assert d[1] < 1e-12 * d[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no 0 / 0 for coincident points: their scale is undefined
+        _, _, s, d = umeyama(np.ones((5, 3)), source[:5], with_scale=True)
+    assert np.isnan(s) and not d.any()
     with pytest.raises(ShapeError, match="at least 3"):
         umeyama(source[:2], target[:2])
     with pytest.raises(ShapeError, match="weights"):

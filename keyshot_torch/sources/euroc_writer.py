@@ -1,8 +1,8 @@
 """Writer of real EuRoC ASL folders (``out_dir/mav0/...``), readable by :class:`EurocSequence` and other tools.
 
 The folder is written atomically: everything goes into the sibling ``<out_dir>.tmp-<pid>`` (a
-:class:`~keyshot_torch.files.StagedDirectory`, see :attr:`EurocWriter.staging_dir`; extra files such as labels can be put there too) and is renamed to
-``out_dir`` by :meth:`EurocWriter.close`. Leaving a ``with`` block by an exception removes the staging folder
+:class:`~keyshot_torch.files.StagedDirectory`, see :attr:`EurocWriter.staging_dir`; extra files such as labels
+can be put there too) and is renamed to ``out_dir`` by :meth:`EurocWriter.close`. Leaving a ``with`` block by an exception removes the staging folder
 and leaves ``out_dir`` untouched. Floats are written with ``repr`` (shortest exact form), so reading the
 folder back gives the very same values.
 """

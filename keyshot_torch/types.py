@@ -185,6 +185,34 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class MapCounts:
+    """What a key-frame odometry's map says about one tracked frame (the counts ORB-SLAM3's rules read).
+
+    Attributes:
+        keyframes_in_map: key-frames alive in the map.
+        reference_index: frame index of the reference key-frame (the one sharing most map points with the
+            frame), -1 when there is none.
+        tracked: ``(K,)`` bool over the frame's ``point_ids``: the point is a map point and an inlier of the
+            frame's pose (ORB-SLAM3's ``mvpMapPoints[i] && !mvbOutlier[i]``).
+        reference_observations: ``(R,)`` int64 observation count of each map point of the reference key-frame
+            (two per stereo observation, one per monocular one, as ``MapPoint::Observations``).
+    """
+
+    keyframes_in_map: int
+    reference_index: int
+    tracked: np.ndarray
+    reference_observations: np.ndarray
+
+    def __post_init__(self):
+        _check_array("MapCounts.tracked", self.tracked, (-1,), np.bool_)
+        _check_array("MapCounts.reference_observations", self.reference_observations, (-1,), np.int64)
+
+    @property
+    def inliers(self) -> int:
+        return int(self.tracked.sum())
+
+
+@dataclass(frozen=True)
 class FrameObservation:
     """What a tracking front end saw in one frame: the input of every selector.
 
@@ -201,6 +229,7 @@ class FrameObservation:
         imu: IMU samples since the previous frame.
         baseline_m: the stereo baseline (0 for mono), for ORB-SLAM3's close-point rule.
         image: that camera's image when a selector needs appearance (gray or RGB uint8), else None.
+        map_counts: the odometry's map counts for this frame (:class:`MapCounts`), None outside an odometry.
     """
 
     index: int
@@ -215,6 +244,7 @@ class FrameObservation:
     imu: ImuSamples = field(default_factory=ImuSamples.empty)
     baseline_m: float = 0.0
     image: np.ndarray | None = None
+    map_counts: MapCounts | None = None
 
     def __post_init__(self):
         k = len(self.point_ids)
@@ -225,6 +255,9 @@ class FrameObservation:
             value = getattr(self, name)
             if value is not None:
                 _check_array(f"FrameObservation.{name}", value, shape)
+        if self.map_counts is not None and len(self.map_counts.tracked) != k:
+            raise ShapeError(f"FrameObservation.map_counts.tracked: expected shape ({k},), got "
+                             f"{self.map_counts.tracked.shape}")
 
     @property
     def num_points(self) -> int:

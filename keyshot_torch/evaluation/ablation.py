@@ -129,7 +129,8 @@ def _slam_cell(task: CellTask) -> dict:
     return {"frames": result.frames, "keyframes": len(result.keyframes), "wall_s": wall_s,
             "tracking_failures": len(result.failures), "ate_rmse_m": ate.get("rmse"), "ate_mean_m": ate.get("mean"),
             "ate_median_m": ate.get("median"), "ate_max_m": ate.get("max"), "ate_keyframes_rmse_m": ate_kf.get("rmse"),
-            **{f"{stage}_ms_per_frame": ms.get(stage) for stage in ("front_end", "selector", "back_end")},
+            **{f"{stage}_ms_per_frame": ms.get(stage) for stage in ("front_end", "selector")},
+            "back_end_ms_per_frame": ms.get("tracking", 0.0) + ms.get("local_mapping", 0.0),
             "total_ms_per_frame": sum(ms.values()), "message": metrics.get("note", "")}
 
 

@@ -11,8 +11,10 @@ from ..errors import InputError
 
 Mode = Literal["stereo", "stereo-inertial"]
 BackEnd = Literal["closed-form", "local-ba"]
+Tracking = Literal["last-keyframe", "local-map"]
 MODES = ("stereo", "stereo-inertial")
 BACK_ENDS = ("closed-form", "local-ba")
+TRACKINGS = ("last-keyframe", "local-map")
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,16 @@ class OdometryConfig:
     Tracking (non-key frames, PnP against the last key-frame): a frame needs ``min_track_matches`` key-frame
     points with a 3D position among its tracked points and ``min_track_inliers`` PnP inliers within
     ``pnp_reprojection_px``; ``pnp_iterations`` and ``ransac_confidence`` drive cv2.solvePnPRansac.
+
+    Tracking against the local map (``tracking="local-map"``, :mod:`.local_tracking`; "last-keyframe" is the PnP
+    against the last key-frame above, with the selector's own count model): the local key-frames are those
+    sharing map points with the frame plus ``local_neighbours`` best covisible ones each, at most
+    ``max_local_keyframes``; key-frames sharing ``min_covisible`` points are covisible; a map point is in view
+    within ``[d_min / distance_range_ratio, d_max * distance_range_ratio]`` of the observing distances and
+    ``acos(min_view_cos)`` of its viewing direction. The pose refinement runs ``refine_rounds`` rounds of
+    ``refine_iterations`` Gauss-Newton steps at ``pixel_sigma``, with the prediction as a prior of
+    ``prior_sigma_rad`` and ``prior_sigma_m``; ``keyframe_pose`` chooses a new key-frame's pose guess:
+    "motion" (the key-frame to key-frame motion below) or "tracked" (its tracked pose).
 
     Key-frame to key-frame motion: the points seen with depth in both key-frames (at least
     ``min_keyframe_matches``), filtered by an essential-matrix RANSAC (``essential_threshold_px``), then a
@@ -51,6 +63,7 @@ class OdometryConfig:
 
     mode: Mode = "stereo"
     back_end: BackEnd = "local-ba"
+    tracking: Tracking = "last-keyframe"
     seed: int = 0
     min_depth_m: float = 0.2
     max_depth_m: float = 20.0
@@ -60,6 +73,16 @@ class OdometryConfig:
     pnp_reprojection_px: float = 2.0
     pnp_iterations: int = 100
     ransac_confidence: float = 0.999
+    local_neighbours: int = 10
+    max_local_keyframes: int = 80
+    min_covisible: int = 15
+    distance_range_ratio: float = 2.0
+    min_view_cos: float = 0.5
+    refine_rounds: int = 4
+    refine_iterations: int = 10
+    prior_sigma_rad: float = 0.05
+    prior_sigma_m: float = 0.05
+    keyframe_pose: Literal["motion", "tracked"] = "tracked"
     min_keyframe_matches: int = 20
     min_keyframe_inliers: int = 12
     essential_threshold_px: float = 1.0
@@ -88,6 +111,11 @@ class OdometryConfig:
         if self.back_end not in BACK_ENDS:
             raise InputError(f"OdometryConfig.back_end: expected one of {', '.join(BACK_ENDS)}, "
                              f"got {self.back_end!r}")
+        if self.tracking not in TRACKINGS:
+            raise InputError(f"OdometryConfig.tracking: expected one of {', '.join(TRACKINGS)}, "
+                             f"got {self.tracking!r}")
+        if self.keyframe_pose not in ("motion", "tracked"):
+            raise InputError(f"OdometryConfig.keyframe_pose: expected motion or tracked, got {self.keyframe_pose!r}")
         if self.mode == "stereo-inertial" and self.back_end != "local-ba":
             raise InputError("OdometryConfig: mode 'stereo-inertial' needs back_end 'local-ba' (the IMU factors "
                              "live in the bundle adjustment)")
@@ -97,6 +125,11 @@ class OdometryConfig:
                   ("min_track_inliers", 4 <= self.min_track_inliers <= self.min_track_matches),
                   ("pnp_reprojection_px", self.pnp_reprojection_px > 0), ("pnp_iterations", self.pnp_iterations >= 1),
                   ("ransac_confidence", 0 < self.ransac_confidence < 1),
+                  ("local_neighbours", self.local_neighbours >= 0),
+                  ("max_local_keyframes", self.max_local_keyframes >= 1), ("min_covisible", self.min_covisible >= 1),
+                  ("distance_range_ratio", self.distance_range_ratio >= 1), ("min_view_cos", -1 <= self.min_view_cos <= 1),
+                  ("refine_rounds", self.refine_rounds >= 1), ("refine_iterations", self.refine_iterations >= 1),
+                  ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),
                   ("essential_threshold_px", self.essential_threshold_px > 0),

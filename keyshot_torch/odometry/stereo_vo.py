@@ -7,13 +7,20 @@ Per frame t (:meth:`StereoOdometry.process`):
    end gets the odometry's own prediction (constant velocity from the last two frames; in stereo-inertial mode
    the IMU propagation from the last key-frame once the back end has estimated its velocity and biases). The
    front end fuses positions with it; its error is the prediction error (millimetres at 20 Hz).
-2. **Tracking** against the last key-frame K: the K points with a stereo depth that frame t still tracks
-   (persistent ids) give a PnP (:func:`~.motion.pnp_pose`): ``T_K_t``. The observation handed to the selector
-   carries this estimate as ``T_world_cam`` (never the ground truth).
+2. **Tracking**, as ``config.tracking`` says. "last-keyframe": against the last key-frame K, the K points with
+   a stereo depth that frame t still tracks (persistent ids) give a PnP (:func:`~.motion.pnp_pose`):
+   ``T_K_t``. "local-map": against the map (:mod:`.map`) as ORB-SLAM3's ``TrackLocalMap``
+   (:func:`~.local_tracking.track_local_map`): every map point of the local key-frames the frame still tracks,
+   so a frame that left K's view but sees older key-frames' points is tracked; the observation then carries
+   the map's counts (``map_counts``: tracked map points, the reference key-frame's observation counts), which
+   ORB-SLAM3's rules read. The observation handed to the selector carries the estimate as ``T_world_cam``
+   (never the ground truth).
 3. **Selector**: its decisions re-anchor the tracking. A key-frame decision for frame k computes the key-frame
    to key-frame motion K -> k from the stereo 3D points of both (essential-matrix RANSAC inliers, then the
-   closed-form rigid motion in RANSAC, :mod:`.motion`), gives it to the back end (:mod:`.backend`), and k
-   becomes the anchor of the frames that follow. Selectors with a latency decide frame k while processing a
+   closed-form rigid motion in RANSAC, :mod:`.motion`; with local-map tracking and ``keyframe_pose="tracked"``
+   the tracked pose instead), gives it to the map (its observations, new map points) and the back end
+   (:mod:`.backend`, whose refined poses and landmarks go back into the map), and k becomes the anchor of the
+   frames that follow. Selectors with a latency decide frame k while processing a
    later frame t: the frames k+1..t were tracked against K; they are re-expressed relative to k from their
    own tracked poses (``T_k_f = T_K_k^-1 T_K_f``), so they follow k's refined pose, and the frame records
    for the last ``latency + 1`` frames are kept for that.
@@ -45,10 +52,12 @@ from ..errors import InputError
 from ..selectors.base import Selector
 from ..stream import drive
 from ..tracking.frontend import FrontEndConfig, StereoFrontEnd
-from ..types import Decision, FrameObservation, ImuSamples, StereoFrame, StereoRig, Trajectory
+from ..types import Decision, FrameObservation, ImuSamples, MapCounts, StereoFrame, StereoRig, Trajectory
 from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdjustment,
                       gravity_aligned_rotation)
 from .config import OdometryConfig
+from .local_tracking import LocalMapTrack, track_local_map
+from .map import KeyframeMap
 from .motion import essential_inliers, pnp_pose, rigid_motion_ransac
 
 RECOVERY = "recovery"
@@ -81,6 +90,8 @@ class _Frame:
     ids: np.ndarray
     uv: np.ndarray
     depth_m: np.ndarray
+    tracked: np.ndarray | None = None  # (K,) bool map-point inliers (local-map tracking)
+    reference: int = -1  # the reference key-frame (local-map tracking)
 
 
 @dataclass(frozen=True)
@@ -91,8 +102,10 @@ class OdometryResult:
         t_ns: ``(N,)`` frame times; T_world_body: ``(N, 4, 4)`` every frame's body pose.
         keyframes: one Decision per key-frame in frame order (selector reasons, or ``"recovery"``).
         failures: every tracking failure, in frame order.
-        seconds: total time spent in ``front_end``, ``selector`` and ``back_end`` (tracking, key-frame
-            motion and bundle adjustment).
+        seconds: total time spent in ``front_end``, ``tracking`` (prediction and the frame's pose),
+            ``selector`` and ``local_mapping`` (key-frame motion, map insertion and bundle adjustment).
+        map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive`` and ``map_points`` of the
+            map at the end.
     """
 
     t_ns: np.ndarray
@@ -100,6 +113,7 @@ class OdometryResult:
     keyframes: list[Decision]
     failures: list[TrackingFailure]
     seconds: dict = field(default_factory=dict)
+    map_stats: dict = field(default_factory=dict)
 
     @property
     def frames(self) -> int:
@@ -166,6 +180,8 @@ class StereoOdometry:
         else:
             self.back_end = ClosedFormBackEnd()
         self.rng = np.random.default_rng(config.seed)
+        self.map = KeyframeMap(self.camera, self.baseline_m, config.min_depth_m, config.max_depth_m,
+                               config.min_covisible, config.distance_range_ratio)
         self.selector.reset()
         self._t_ns: list[int] = []
         self._finished = False
@@ -178,7 +194,7 @@ class StereoOdometry:
         self._recent: dict[int, _Frame] = {}
         self._anchor: _Frame | None = None
         self._imu = ImuSamples.empty()  # samples after the anchor's time
-        self.seconds = {"front_end": 0.0, "selector": 0.0, "back_end": 0.0}
+        self.seconds = {"front_end": 0.0, "tracking": 0.0, "selector": 0.0, "local_mapping": 0.0}
 
     # ------------------------------------------------------------------------------------------ the loop
 
@@ -196,7 +212,7 @@ class StereoOdometry:
                              f"frame's {self._t_ns[-1]} ns")
         self._imu = _concatenate(self._imu, frame.imu)
         predicted = self._initial_pose(frame) if first else self._predict(frame.t_ns)
-        self.seconds["back_end"] += time.perf_counter() - started
+        self.seconds["tracking"] += time.perf_counter() - started
 
         started = time.perf_counter()
         obs = self.front_end.process(frame, predicted[0] @ self.T_body_cam0)
@@ -213,12 +229,16 @@ class StereoOdometry:
         if first:
             self._anchor_of.append(obs.index)
             self._relative.append(np.eye(4))
+            self.seconds["tracking"] += time.perf_counter() - started
+            started = time.perf_counter()
             self._insert_keyframe(record, predicted[0])
+            self.seconds["local_mapping"] += time.perf_counter() - started
         else:
             self._track(record, *predicted)
+            self.seconds["tracking"] += time.perf_counter() - started
         T_world_body = self._world_pose(len(self._t_ns) - 1)
-        obs = dataclasses.replace(obs, T_world_cam=T_world_body @ self.T_body_rect)
-        self.seconds["back_end"] += time.perf_counter() - started
+        obs = dataclasses.replace(obs, T_world_cam=T_world_body @ self.T_body_rect,
+                                  map_counts=self._map_counts(record))
 
         started = time.perf_counter()
         decisions = self.selector.process(obs)
@@ -241,8 +261,10 @@ class StereoOdometry:
         self.finish()
         poses = np.array([self._world_pose(i) for i in range(len(self._t_ns))]).reshape(-1, 4, 4)
         keyframes = [self._keyframes[i] for i in sorted(self._keyframes)]
+        stats = {"keyframes_inserted": self.map.inserted, "keyframes_culled": self.map.culled,
+                 "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map)}
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
-                              dict(self.seconds))
+                              dict(self.seconds), stats)
 
     # ------------------------------------------------------------------------------------------ poses
 
@@ -283,8 +305,21 @@ class StereoOdometry:
         xyz = np.column_stack([(uv[:, 0] - c.cx) * z / c.fx, (uv[:, 1] - c.cy) * z / c.fy, z])
         return record.ids[ok], xyz
 
+    def _map_counts(self, record: _Frame) -> MapCounts | None:
+        """The map's counts for a frame tracked on the local map (None with last-keyframe tracking)."""
+        if record.tracked is None:
+            return None
+        reference = self.map.keyframes.get(record.reference)
+        if reference is None:
+            return MapCounts(len(self.map.keyframes), -1, record.tracked, np.zeros(0, np.int64))
+        ids = np.fromiter(reference.point_ids, np.int64, len(reference.point_ids))
+        return MapCounts(len(self.map.keyframes), reference.index, record.tracked, self.map.observation_counts(ids))
+
     def _track(self, record: _Frame, predicted: np.ndarray, how: str) -> None:
-        """Pose of a new frame relative to the anchor (PnP); on failure the prediction and a recovery anchor."""
+        """Pose of a new frame relative to the anchor; on failure the prediction and a recovery anchor."""
+        if self.config.tracking == "local-map":
+            self._track_local_map(record, predicted, how)
+            return
         cfg, anchor = self.config, self._anchor
         ids, xyz = self._points(anchor)
         _, rows_anchor, rows_frame = np.intersect1d(ids, record.ids, assume_unique=True, return_indices=True)
@@ -303,11 +338,31 @@ class StereoOdometry:
             self._anchor_of.append(anchor.index)
             self._relative.append(T_anchor_frame)
             return
+        self._recover(record, predicted, how, detail)
+
+    def _track_local_map(self, record: _Frame, predicted: np.ndarray, how: str) -> None:
+        """Local-map tracking (:func:`~.local_tracking.track_local_map`), pose kept relative to the anchor."""
+        track = track_local_map(self.map, record.ids, record.uv, record.depth_m, predicted @ self.T_body_rect,
+                                self.config)
+        if not isinstance(track, LocalMapTrack):
+            record.tracked = np.zeros(len(record.ids), bool)
+            self._recover(record, predicted, how, track)
+            return
+        record.tracked, record.reference = track.tracked, track.reference
+        T_world_body = track.T_world_rect @ self.T_rect_body
+        self._anchor_of.append(self._anchor.index)
+        self._relative.append(_inverse(self._keyframe_pose[self._anchor.index]) @ T_world_body)
+
+    def _recover(self, record: _Frame, predicted: np.ndarray, how: str, detail: str) -> None:
+        """A tracking failure: the frame becomes a recovery key-frame at the predicted pose."""
         self._failures.append(TrackingFailure(record.index, record.t_ns, "track", detail, how))
         self._anchor_of.append(record.index)
         self._relative.append(np.eye(4))
         self._keyframes[record.index] = Decision(record.index, record.t_ns, True, RECOVERY)
+        started = time.perf_counter()
         self._insert_keyframe(record, predicted)
+        self.seconds["local_mapping"] += time.perf_counter() - started
+        self.seconds["tracking"] -= time.perf_counter() - started
 
     def _keyframe_motion(self, anchor: _Frame, record: _Frame) -> tuple[np.ndarray | None, str]:
         """``T_anchor_body_k`` from the stereo points of both key-frames, or None and why not."""
@@ -342,7 +397,7 @@ class StereoOdometry:
         for decision in decisions:
             if decision.is_keyframe:
                 self._on_keyframe(decision)
-        self.seconds["back_end"] += time.perf_counter() - started
+        self.seconds["local_mapping"] += time.perf_counter() - started
 
     def _on_keyframe(self, decision: Decision) -> None:
         k = decision.index
@@ -356,10 +411,13 @@ class StereoOdometry:
                                f"{self.selector.latency}")
         row_k = self._row[k]
         T_anchor_k_tracked = self._relative[row_k]
-        T_anchor_k, detail = self._keyframe_motion(self._anchor, record)
-        if T_anchor_k is None:
-            self._failures.append(TrackingFailure(k, record.t_ns, "keyframe", detail, "tracked-pose"))
+        if self.config.tracking == "local-map" and self.config.keyframe_pose == "tracked":
             T_anchor_k = T_anchor_k_tracked
+        else:
+            T_anchor_k, detail = self._keyframe_motion(self._anchor, record)
+            if T_anchor_k is None:
+                self._failures.append(TrackingFailure(k, record.t_ns, "keyframe", detail, "tracked-pose"))
+                T_anchor_k = T_anchor_k_tracked
         guess = self._keyframe_pose[self._anchor.index] @ T_anchor_k
         # Frames after k, tracked against the old anchor, follow k from now on.
         for row in range(row_k + 1, len(self._t_ns)):
@@ -377,8 +435,13 @@ class StereoOdometry:
         keyframe = KeyframeData(record.index, record.t_ns, np.array(T_world_body, float), record.ids, record.uv,
                                 disparity, imu=self._imu.between(previous_t, record.t_ns))
         self._keyframe_pose[record.index] = keyframe.T_world_body
+        self.map.add_keyframe(record.index, record.t_ns, keyframe.T_world_body @ self.T_body_rect, record.ids,
+                              record.uv, disparity, record.tracked)
         for index, T in self.back_end.add_keyframe(keyframe).items():
             self._keyframe_pose[index] = T
+            if index in self.map.keyframes:
+                self.map.set_pose(index, T @ self.T_body_rect)
+        self.map.set_positions(getattr(self.back_end, "landmarks", {}))
         self._anchor = record
         self._imu = self._imu.between(record.t_ns, np.iinfo(np.int64).max)
 

@@ -25,9 +25,15 @@ always holds and ``c2`` alone decides); with N > 0 each inserted key-frame keeps
 work (it is busy during the N frames after the insertion; a key-frame inserted while it is busy adds N more),
 and its queue length is the remaining work divided by N, rounded up.
 
+Inside a key-frame odometry with a map (``obs.map_counts``, :class:`~keyshot_torch.types.MapCounts`), the counts
+come from that map instead: ``nKFs`` is the map's key-frame count, ``inliers`` its tracked map points (pose
+inliers), ``nRefMatches`` the points of its reference key-frame (the most co-visible one) with at least
+``nMinObs`` observations, and the close points are split by the same tracked mask. The model above is the
+fallback outside an odometry (e.g. ``keyshot select``); it still records every key-frame, so a run may mix both.
+
 Not modelled: relocalisation, IMU initialisation (ORB-SLAM3 inserts every 0.25 s until the IMU is
-initialised), the recently-lost state, and the reference key-frame being the most co-visible one rather than the
-last one.
+initialised), the recently-lost state, and (in the count model) the reference key-frame being the most
+co-visible one rather than the last one.
 
 Reasons: ``orb_c1a``, ``orb_c1b``, ``orb_c1c`` (the first of these that held, together with ``c2``), then
 ``orb_c3``, ``orb_c4``.
@@ -104,10 +110,16 @@ class OrbSlam3Selector(Selector):
         self._frame_counter += 1
         idle = self._mapping_backlog == 0
 
-        in_map = self._in_map(ids)
+        counts = obs.map_counts
+        n_kfs = self._n_kfs if counts is None else counts.keyframes_in_map
+        n_min_obs = 3 if n_kfs > 2 else 2
+        if counts is None:
+            in_map = self._in_map(ids)
+            ref_matches = int((self._observations(self._ref_ids) >= n_min_obs).sum())
+        else:
+            in_map = self._tracked_unique(obs, ids)
+            ref_matches = int((counts.reference_observations >= n_min_obs).sum())
         inliers = int(in_map.sum())
-        n_min_obs = 3 if self._n_kfs > 2 else 2
-        ref_matches = int((self._observations(self._ref_ids) >= n_min_obs).sum())
         tracked_close = non_tracked_close = 0
         if self._stereo:
             close = np.isfinite(depth) & (depth > 0) & (depth < cfg.close_depth_baselines * obs.baseline_m)
@@ -115,7 +127,7 @@ class OrbSlam3Selector(Selector):
             non_tracked_close = int((close & ~in_map).sum())
         need_close = tracked_close < 100 and non_tracked_close > 70
 
-        ratio = 0.4 if self._n_kfs < 2 else 0.75
+        ratio = 0.4 if n_kfs < 2 else 0.75
         if cfg.sensor == "monocular":
             ratio = 0.9
         elif cfg.sensor == "imu_monocular":
@@ -127,7 +139,7 @@ class OrbSlam3Selector(Selector):
         c2 = (inliers < ref_matches * ratio or need_close) and inliers > 15
         c3 = self._inertial and (obs.t_ns - self._last_kf_t_ns) >= cfg.inertial_interval_s * 1e9
         c4 = cfg.sensor == "imu_monocular" and 15 < inliers < 75
-        self._record(keyframes_in_map=self._n_kfs, inliers=inliers, ref_matches=ref_matches,
+        self._record(keyframes_in_map=n_kfs, inliers=inliers, ref_matches=ref_matches,
                      tracked_close=tracked_close, non_tracked_close=non_tracked_close, mapping_idle=idle,
                      c1a=c1a, c1b=c1b, c1c=c1c, c2=c2, c3=c3, c4=c4)
 
@@ -158,6 +170,14 @@ class OrbSlam3Selector(Selector):
             raise InputError(f"selector {self.name} ({self.config.sensor}): frame {obs.index} has baseline_m "
                              f"{obs.baseline_m}; the stereo close-point rule needs a positive baseline")
         return ids, depth
+
+    @staticmethod
+    def _tracked_unique(obs: FrameObservation, ids: np.ndarray) -> np.ndarray:
+        """The map's tracked mask on the unique ids of :meth:`_points` (an id is tracked when any row is)."""
+        tracked = np.zeros(len(ids), dtype=bool)
+        rows = np.searchsorted(ids, obs.point_ids)
+        np.logical_or.at(tracked, rows, obs.map_counts.tracked)
+        return tracked
 
     def _in_map(self, ids: np.ndarray) -> np.ndarray:
         if len(self._map_ids) == 0:

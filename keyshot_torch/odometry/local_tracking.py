@@ -1,0 +1,182 @@
+"""Tracking a frame against the local map (ORB-SLAM3's ``TrackLocalMap``) and the motion-only refinement.
+
+:func:`track_local_map`, per frame with a predicted pose:
+
+1. The frame's tracked ids that are map points are its matches (the front end's persistent ids are the data
+   association). The **local key-frames** are the key-frames observing them, most shared first, plus the best
+   covisible neighbours of each (:meth:`~.map.KeyframeMap.local_keyframes`); the **reference key-frame** is the
+   one sharing most points. The local key-frames' map points in view at the predicted pose
+   (:meth:`~.map.KeyframeMap.in_view`) and the matched ones count as *visible* (``IncreaseVisible``).
+   Not done yet: re-finding local points in view whose id the tracker lost (ORB-SLAM3's
+   ``SearchByProjection``); they only count as visible.
+2. The pose: cv2.solvePnPRansac on the matches' world positions (:func:`~.motion.pnp_pose`), else the
+   prediction, then :func:`refine_pose` on all matches with the prediction as a prior. The inliers are
+   *found* (``IncreaseFound``) and are the frame's tracked map points.
+
+:func:`refine_pose` is ORB-SLAM3's ``PoseOptimization`` in numpy: Gauss-Newton over the camera pose only
+(map points fixed), stereo residuals ``(u_left, v, u_right)`` for matches with a disparity and ``(u, v)`` for
+the others, ``refine_rounds`` rounds of ``refine_iterations`` iterations; after each round a match is an
+outlier when its chi-square exceeds 7.815 (stereo, 3 dof) or 5.991 (mono, 2 dof) at 95 %, and outliers are
+left out of the next round (they may come back; the rounds stop early once the set is stable without the
+kernel); a Huber kernel at the square root of those thresholds in the
+first two rounds. The prior is ``e = log(T T_pred^-1)`` with standard deviations ``prior_sigma_rad`` and
+``prior_sigma_m``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import so3_exp, so3_log
+from ..types import Camera
+from .config import OdometryConfig
+from .map import KeyframeMap
+from .motion import pnp_pose
+
+CHI2_STEREO = 7.815
+CHI2_MONO = 5.991
+
+
+@dataclass(frozen=True)
+class LocalMapTrack:
+    """The result of :func:`track_local_map` for a frame of K tracked points.
+
+    Attributes:
+        T_world_rect: ``(4, 4)`` the frame's rectified-camera pose.
+        tracked: ``(K,)`` bool, the rows that are map points and pose inliers.
+        matches: how many rows are map points.
+        reference: the reference key-frame; local_keyframes: the local key-frames, most shared first.
+        visible: local map points counted visible in this frame.
+    """
+
+    T_world_rect: np.ndarray
+    tracked: np.ndarray
+    matches: int
+    reference: int
+    local_keyframes: list
+    visible: int
+
+
+def _inverse(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def refine_pose(T_rect_world: np.ndarray, points_world: np.ndarray, uv: np.ndarray, u_right: np.ndarray,
+                camera: Camera, baseline_m: float, config: OdometryConfig,
+                T_rect_world_prior: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Motion-only refinement of ``T_rect_world`` (module docstring).
+
+    Shape: points_world ``(N, 3)``, uv ``(N, 2)``, u_right ``(N,)`` (NaN: monocular match) -> the refined
+    ``(4, 4)`` and the ``(N,)`` bool inlier mask.
+    """
+    c, sigma = camera, config.pixel_sigma
+    R, t = T_rect_world[:3, :3].copy(), T_rect_world[:3, 3].copy()
+    stereo = np.isfinite(u_right)
+    observed = np.column_stack([uv, np.where(stereo, u_right, 0.0)])
+    row_weight = np.column_stack([np.ones(len(uv)), np.ones(len(uv)), stereo.astype(float)])
+    threshold = np.where(stereo, CHI2_STEREO, CHI2_MONO)
+    inliers = np.ones(len(uv), bool)
+    prior_information = None
+    if T_rect_world_prior is not None:
+        prior_information = np.r_[np.full(3, config.prior_sigma_rad ** -2), np.full(3, config.prior_sigma_m ** -2)]
+    for round_ in range(config.refine_rounds):
+        for _ in range(config.refine_iterations):
+            p = points_world @ R.T + t
+            z = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
+            predicted = np.column_stack([c.fx * p[:, 0] / z + c.cx, c.fy * p[:, 1] / z + c.cy,
+                                         c.fx * (p[:, 0] - baseline_m) / z + c.cx])
+            residual = (observed - predicted) * row_weight / sigma
+            chi2 = (residual ** 2).sum(axis=1)
+            weight = inliers.astype(float)
+            if round_ < 2:
+                root = np.sqrt(threshold)
+                norm = np.sqrt(chi2)
+                weight = weight * np.where(norm > root, root / np.maximum(norm, 1e-12), 1.0)
+            d_proj = np.zeros((len(p), 3, 3))  # d(u, v, u_right) / d(p_rect)
+            d_proj[:, 0, 0] = d_proj[:, 2, 0] = c.fx / z
+            d_proj[:, 0, 2] = -c.fx * p[:, 0] / z ** 2
+            d_proj[:, 1, 1] = c.fy / z
+            d_proj[:, 1, 2] = -c.fy * p[:, 1] / z ** 2
+            d_proj[:, 2, 2] = -c.fx * (p[:, 0] - baseline_m) / z ** 2
+            d_point = np.zeros((len(p), 3, 6))  # d(p_rect) / d(omega, v) for p' = exp(omega) p + v: [-[p]x, I]
+            d_point[:, 0, 1], d_point[:, 0, 2] = p[:, 2], -p[:, 1]
+            d_point[:, 1, 0], d_point[:, 1, 2] = -p[:, 2], p[:, 0]
+            d_point[:, 2, 0], d_point[:, 2, 1] = p[:, 1], -p[:, 0]
+            d_point[:, :, 3:] = np.eye(3)
+            J = np.einsum("nij,njk->nik", d_proj, d_point) * (row_weight / sigma)[:, :, None]
+            Jw = (J * weight[:, None, None]).reshape(-1, 6)
+            H = Jw.T @ J.reshape(-1, 6)
+            g = Jw.T @ residual.reshape(-1)
+            if prior_information is not None:
+                R_delta = R @ T_rect_world_prior[:3, :3].T
+                error = np.r_[so3_log(R_delta), t - R_delta @ T_rect_world_prior[:3, 3]]
+                H = H + np.diag(prior_information)
+                g = g - prior_information * error
+            if not np.isfinite(H).all() or np.linalg.cond(H) > 1e12:
+                break
+            step = np.linalg.solve(H, g)
+            R_step = so3_exp(step[:3])
+            R, t = R_step @ R, R_step @ t + step[3:]
+            if np.linalg.norm(step) < 1e-7:
+                break
+        p = points_world @ R.T + t
+        z = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
+        predicted = np.column_stack([c.fx * p[:, 0] / z + c.cx, c.fy * p[:, 1] / z + c.cy,
+                                     c.fx * (p[:, 0] - baseline_m) / z + c.cx])
+        chi2 = (((observed - predicted) * row_weight / sigma) ** 2).sum(axis=1)
+        previous, inliers = inliers, (chi2 <= threshold) & (p[:, 2] > 0)
+        if inliers.sum() < 4 or (round_ >= 2 and np.array_equal(previous, inliers)):
+            break
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T, inliers
+
+
+def track_local_map(world_map: KeyframeMap, ids: np.ndarray, uv: np.ndarray, depth_m: np.ndarray,
+                    T_world_rect_predicted: np.ndarray, config: OdometryConfig) -> LocalMapTrack | str:
+    """A frame's pose from the local map (module docstring), or why it failed (a sentence).
+
+    Shape: ids ``(K,)`` int64, uv ``(K, 2)`` rectified pixels, depth_m ``(K,)`` (NaN: no stereo).
+    """
+    c = world_map.camera
+    is_map = world_map.is_map_point(ids)
+    matched_ids = ids[is_map]
+    local = world_map.local_keyframes(matched_ids, config.local_neighbours, config.max_local_keyframes)
+    if not local:
+        return f"none of the frame's {len(ids)} tracked points is a map point"
+    reference = local[0]
+    local_ids = set()
+    for k in local:
+        local_ids |= world_map.keyframes[k].point_ids
+    unmatched = np.array(sorted(local_ids - set(matched_ids.tolist())), np.int64)
+    seen = unmatched[world_map.in_view(unmatched, T_world_rect_predicted, config.min_view_cos)]
+    for pid in np.concatenate([matched_ids, seen]).tolist():
+        world_map.points[pid].visible += 1
+    if len(matched_ids) < config.min_track_matches:
+        return (f"{len(matched_ids)} map points tracked (need {config.min_track_matches}); reference key-frame "
+                f"{reference}")
+    xyz = world_map.positions(matched_ids)
+    uv_matched = uv[is_map]
+    T_rect_world_predicted = _inverse(T_world_rect_predicted)
+    pnp = pnp_pose(xyz, uv_matched, c.K, config.pnp_reprojection_px, config.pnp_iterations,
+                   config.ransac_confidence, config.min_track_inliers)
+    start = pnp.T_cam_ref if pnp is not None else T_rect_world_predicted
+    z = depth_m[is_map]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = np.isfinite(z) & (z >= config.min_depth_m) & (z <= config.max_depth_m)
+        u_right = np.where(ok, uv_matched[:, 0] - c.fx * world_map.baseline_m / z, np.nan)
+    T_rect_world, inliers = refine_pose(start, xyz, uv_matched, u_right, c, world_map.baseline_m, config,
+                                        T_rect_world_predicted)
+    if inliers.sum() < config.min_track_inliers:
+        return (f"pose on the local map ({len(local)} key-frames, reference {reference}) has "
+                f"{int(inliers.sum())} inliers among {len(matched_ids)} matches (need {config.min_track_inliers})")
+    for pid in matched_ids[inliers].tolist():
+        world_map.points[pid].found += 1
+    tracked = np.zeros(len(ids), bool)
+    tracked[np.flatnonzero(is_map)[inliers]] = True
+    return LocalMapTrack(_inverse(T_rect_world), tracked, len(matched_ids), reference, local,
+                         len(matched_ids) + len(seen))

@@ -28,13 +28,14 @@ def odometry_command(sequence: str | Path, selector_name: str, selector_params: 
     result, params = run_odometry(seq, selector_name, selector_params, config, progress, stop=frames)
     metrics, plot = odometry_metrics(seq, result)
     metrics.update(selector=selector_name, selector_params=params, mode=config.mode, back_end=config.back_end,
-                   sequence=str(seq.root), config=to_dict(config))
+                   tracking=config.tracking, sequence=str(seq.root), config=to_dict(config))
     if out_dir is not None:
         write_odometry(result, metrics, plot, out_dir)
-    summary = {"selector": selector_name, "mode": config.mode, "back_end": config.back_end,
+    summary = {"selector": selector_name, "mode": config.mode, "back_end": config.back_end, "tracking": config.tracking,
                "frames": result.frames, "keyframes": len(result.keyframes),
                "tracking_failures": len(result.failures),
                "ate_rmse_m": metrics["ate"]["rmse"] if metrics["ate"] else None,
+               "ate_sim3_rmse_m": metrics["ate_sim3"]["rmse"] if metrics["ate_sim3"] else None,
                "ate_keyframes_rmse_m": metrics["ate_keyframes"]["rmse"] if metrics["ate_keyframes"] else None}
     summary.update({f"{k}_ms_per_frame": v for k, v in result.ms_per_frame().items()})
     if out_dir is not None:

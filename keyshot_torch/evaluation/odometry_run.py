@@ -8,10 +8,12 @@ into ``out_dir`` by an atomic rename, so a failed run leaves no partial output):
 * ``keyframes.tum``: the key-frames' body poses; ``keyframes.csv``: ``t_ns,frame_index,reason``;
 * ``metrics.json``: always written. ``groundtruth`` says whether the sequence has one. With it: ``ate`` and
   ``ate_keyframes`` (``ErrorStats.to_dict()`` after an SE(3) Umeyama alignment, plus ``alignment``
-  ``{R, t}``), ``rpe`` (consecutive 1 s frame pairs, ``delta`` and ``unit``); without it (or when there are too
+  ``{R, t}``), ``ate_sim3`` (the same after a Sim(3) alignment; its ``scale`` is the factor applied to the
+  estimate), ``rpe`` (consecutive 1 s frame pairs, ``delta`` and ``unit``); without it (or when there are too
   few poses to align) those keys are null and ``note`` says why. Always: ``frames``, ``keyframes`` (count),
   ``keyframe_reasons``, ``tracking_failures`` (count) and ``failures`` (each with frame, stage, detail and
-  recovery), ``time_per_frame_ms`` ``{front_end, selector, back_end}``, and the run's settings;
+  recovery), ``map`` (``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` at
+  the end), ``time_per_frame_ms`` ``{front_end, tracking, selector, local_mapping}``, and the run's settings;
 * ``trajectory.png`` (with ground truth): top view and error over time (evaluation/plots).
 
 Selector parameters follow the mode where the user leaves them unset: ORB-SLAM3's ``sensor`` is ``stereo`` or
@@ -78,17 +80,18 @@ def run_odometry(sequence: EurocSequence, selector_name: str, selector_params: d
     return result, params
 
 
-def aligned_stats(ref: Trajectory, est: Trajectory) -> tuple[dict | None, ErrorStats | None, Trajectory | None,
-                                                               str | None]:
-    """SE(3)-aligned ATE as a dict with its alignment, the stats, the aligned estimate, or a reason it failed."""
+def aligned_stats(ref: Trajectory, est: Trajectory, align: str = "se3"
+                  ) -> tuple[dict | None, ErrorStats | None, Trajectory | None, str | None]:
+    """ATE after an ``align`` ("se3" or "sim3") alignment as a dict with its alignment, the stats, the aligned
+    estimate, or a reason it failed."""
     try:
-        stats = ate(ref, est, "se3")
+        stats = ate(ref, est, align)
         ref_index, est_index = associate(ref, est)
-        R, t, _ = fit_alignment(est.positions_xyz[est_index], ref.positions_xyz[ref_index], "se3")
+        R, t, scale = fit_alignment(est.positions_xyz[est_index], ref.positions_xyz[ref_index], align)
     except InputError as exc:
         return None, None, None, str(exc)
     return ({**stats.to_dict(), "alignment_R": R.tolist(), "alignment_t": t.tolist()}, stats,
-            transform_trajectory(est, R, t), None)
+            transform_trajectory(est, R, t, scale), None)
 
 
 def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[dict, tuple | None]:
@@ -97,9 +100,10 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
     reasons: dict[str, int] = {}
     for d in result.keyframes:
         reasons[str(d.reason)] = reasons.get(str(d.reason), 0) + 1
-    metrics = {"groundtruth": sequence.groundtruth is not None, "ate": None, "ate_keyframes": None, "rpe": None,
-               "frames": result.frames, "keyframes": len(result.keyframes), "keyframe_reasons": reasons,
-               "tracking_failures": len(result.failures), "failures": [f.to_dict() for f in result.failures],
+    metrics = {"groundtruth": sequence.groundtruth is not None, "ate": None, "ate_sim3": None,
+               "ate_keyframes": None, "rpe": None, "frames": result.frames, "keyframes": len(result.keyframes),
+               "keyframe_reasons": reasons, "tracking_failures": len(result.failures),
+               "failures": [f.to_dict() for f in result.failures], "map": dict(result.map_stats),
                "time_per_frame_ms": result.ms_per_frame()}
     if sequence.groundtruth is None:
         metrics["note"] = f"no ground truth ({sequence.mav0 / GROUNDTRUTH_DIR} is absent): ATE and RPE not computed"
@@ -109,6 +113,9 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
     metrics["ate"], stats, aligned, why = aligned_stats(ref, result.trajectory)
     if why:
         notes.append(f"ate: {why}")
+    metrics["ate_sim3"], _, _, why_sim3 = aligned_stats(ref, result.trajectory, "sim3")
+    if why_sim3:
+        notes.append(f"ate_sim3: {why_sim3}")
     metrics["ate_keyframes"], _, _, why_kf = aligned_stats(ref, result.keyframe_trajectory)
     if why_kf:
         notes.append(f"ate_keyframes: {why_kf}")

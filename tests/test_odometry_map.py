@@ -96,11 +96,12 @@ def test_a_frame_out_of_its_last_keyframe_view_is_tracked_on_older_keyframes(bac
     assert _errors(result).max() < 1e-4
     truth = np.array([_pan_pose(i) for i in range(PAN_FRAMES)])
     assert np.abs(result.T_world_body[:, :3, :3] - truth[:, :3, :3]).max() < 1e-5
+    culled = odometry.map.points_culled  # key-frame 0's points that key-frame 5 did not see, at key-frame 10
     assert result.map_stats == {"keyframes_inserted": 3, "keyframes_culled": 0, "keyframes_alive": 3,
-                                "map_points": len(odometry.map)}
-    # Frame 20 sees nothing of key-frame 10: its reference is key-frame 0, reached through the map.
+                                "map_points": len(odometry.map), "map_points_culled": culled} and culled > 0
+    # Frame 20 sees nothing of key-frame 10: its reference is an older key-frame, reached through the map.
     record = odometry._recent[20]
-    assert record.reference == 0 and record.tracked.sum() > 300
+    assert record.reference in (0, 5) and record.tracked.sum() > 150
 
 
 def test_the_last_keyframe_tracking_loses_the_same_frames():
@@ -213,3 +214,26 @@ def test_covisibility_reference_and_point_geometry():
     assert world_map.covisibility(0) == {} and world_map.covisibility(2) == {}
     assert 45 in world_map.points and sorted(world_map.points[20].observations) == [0]
     assert world_map.culled == 1 and np.allclose(world_map.positions(ids[:40]), points[:40], atol=1e-9)
+
+
+def test_recent_map_points_are_culled_as_in_orbslam3():
+    world_map = _map()
+    rng = np.random.default_rng(1)
+    points = np.column_stack([rng.uniform(-1, 1, 40), rng.uniform(-1, 1, 40), rng.uniform(4, 6, 40)])
+    ids = np.arange(40, dtype=np.int64)
+    # Key-frame 0 creates 0..29; key-frame 1 sees 0..19 and creates 30..39; key-frames 2, 3 see only 30..39.
+    views = [(0.0, ids[:30]), (0.1, ids[:40][np.r_[0:20, 30:40]]), (0.2, ids[30:]), (0.3, ids[30:])]
+    dropped = []
+    for k, (x, seen) in enumerate(views):
+        uv, disparity = _stereo_view(world_map, _pose(x), points[seen])
+        world_map.add_keyframe(k, k * DT_NS, _pose(x), seen, uv, disparity)
+        if k == 0:
+            world_map.points[5].visible = 5  # predicted in view 5 times, found once: ratio 0.2 < 0.25
+        dropped.append(world_map.cull_recent_points(0.25, 3))
+    # After key-frame 0: point 5 (found ratio); key-frame 1 creates it anew (its id is no map point).
+    # After key-frame 2: 20..29, seen by key-frame 0 alone (2 observations <= 3) two key-frames after their
+    # creation; 0..19 have 4. After key-frame 3: the new 5 (key-frame 1 alone); 30..39 have 6.
+    assert dropped == [1, 0, 10, 1]
+    assert sorted(world_map.points) == sorted(set(range(40)) - {5} - set(range(20, 30)))
+    assert world_map.points_culled == 12 and 25 not in world_map.keyframes[0].point_ids
+    assert world_map.covisibility(0) == {1: 19}

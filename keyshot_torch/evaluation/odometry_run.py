@@ -13,7 +13,7 @@ into ``out_dir`` by an atomic rename, so a failed run leaves no partial output):
   few poses to align) those keys are null and ``note`` says why. Always: ``frames``, ``keyframes`` (count),
   ``keyframe_reasons``, ``tracking_failures`` (count) and ``failures`` (each with frame, stage, detail and
   recovery), ``map`` (``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` at
-  the end), ``time_per_frame_ms`` ``{front_end, tracking, selector, local_mapping}``, and the run's settings;
+  the end, ``map_points_culled``), ``time_per_frame_ms`` ``{front_end, tracking, selector, local_mapping}``, and the run's settings;
 * ``trajectory.png`` (with ground truth): top view and error over time (evaluation/plots).
 
 Selector parameters follow the mode where the user leaves them unset: ORB-SLAM3's ``sensor`` is ``stereo`` or

@@ -41,7 +41,9 @@ class OdometryConfig:
     ``acos(min_view_cos)`` of its viewing direction. The pose refinement runs ``refine_rounds`` rounds of
     ``refine_iterations`` Gauss-Newton steps at ``pixel_sigma``, with the prediction as a prior of
     ``prior_sigma_rad`` and ``prior_sigma_m``; ``keyframe_pose`` chooses a new key-frame's pose guess:
-    "motion" (the key-frame to key-frame motion below) or "tracked" (its tracked pose).
+    "motion" (the key-frame to key-frame motion below) or "tracked" (its tracked pose). ``cull_map_points``
+    runs ORB-SLAM3's recent map-point culling after each key-frame (found ratio below
+    ``min_found_ratio``, or at most ``max_cull_observations`` observations two key-frames after creation).
 
     Key-frame to key-frame motion: the points seen with depth in both key-frames (at least
     ``min_keyframe_matches``), filtered by an essential-matrix RANSAC (``essential_threshold_px``), then a
@@ -83,6 +85,9 @@ class OdometryConfig:
     prior_sigma_rad: float = 0.05
     prior_sigma_m: float = 0.05
     keyframe_pose: Literal["motion", "tracked"] = "tracked"
+    cull_map_points: bool = True
+    min_found_ratio: float = 0.25
+    max_cull_observations: int = 3
     min_keyframe_matches: int = 20
     min_keyframe_inliers: int = 12
     essential_threshold_px: float = 1.0
@@ -129,6 +134,8 @@ class OdometryConfig:
                   ("max_local_keyframes", self.max_local_keyframes >= 1), ("min_covisible", self.min_covisible >= 1),
                   ("distance_range_ratio", self.distance_range_ratio >= 1), ("min_view_cos", -1 <= self.min_view_cos <= 1),
                   ("refine_rounds", self.refine_rounds >= 1), ("refine_iterations", self.refine_iterations >= 1),
+                  ("min_found_ratio", 0 <= self.min_found_ratio <= 1),
+                  ("max_cull_observations", self.max_cull_observations >= 0),
                   ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),

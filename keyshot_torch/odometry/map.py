@@ -12,6 +12,10 @@ association (one id = one map point):
   is ORB-SLAM3's ``nObs``: two per stereo observation, one per monocular one. ``visible`` and ``found`` count
   the frames whose predicted pose put it in view and the frames that matched it (``GetFoundRatio``).
 * A **key-frame** holds its rectified-camera pose ``T_world_rect`` and the ids of its map points.
+* **Recent map-point culling** (``MapPointCulling``, :meth:`KeyframeMap.cull_recent_points`): a point
+  created by one of the last key-frames is dropped when its found ratio is below ``min_found_ratio`` (0.25),
+  or, two key-frames after its creation, when its observation count is at most ``max_observations`` (3 for
+  stereo, i.e. one key-frame's stereo observation); three key-frames after its creation it stays for good.
 * The **covisibility graph** links two key-frames that share at least ``min_covisible`` map points, weighted
   by the count; the weights are kept incrementally as observations come and go.
 
@@ -35,7 +39,7 @@ class MapPoint:
     id: int
     anchor: int
     p_anchor_rect: np.ndarray
-    created_keyframes: int  # key-frames in the map when it was created
+    first_keyframe: int  # sequence number (KeyframeMap.inserted) of the creating key-frame
     observations: dict = field(default_factory=dict)  # key-frame index -> (u, v, disparity)
     position_world: np.ndarray | None = None
     viewing_direction: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
@@ -81,6 +85,8 @@ class KeyframeMap:
         self._shared: dict[int, dict[int, int]] = {}  # key-frame -> other key-frame -> shared map points
         self.inserted = 0
         self.culled = 0
+        self.points_culled = 0
+        self._recent: list[int] = []  # ids of recently created points, oldest first
 
     def __len__(self) -> int:
         return len(self.points)
@@ -118,14 +124,32 @@ class KeyframeMap:
                     continue
                 z = depth[row]
                 p = np.array([(uv[row, 0] - c.cx) * z / c.fx, (uv[row, 1] - c.cy) * z / c.fy, z])
-                point = MapPoint(pid, index, p, len(self.keyframes))
+                point = MapPoint(pid, index, p, self.inserted)
                 self.points[pid] = point
                 created.append(pid)
             elif associate is not None and not associate[row]:
                 continue
             self._observe(point, keyframe, (float(uv[row, 0]), float(uv[row, 1]), float(disparity[row])))
         self.update_geometry(keyframe.point_ids)
+        self._recent.extend(created)
         return np.array(created, np.int64)
+
+    def cull_recent_points(self, min_found_ratio: float = 0.25, max_observations: int = 3) -> int:
+        """``MapPointCulling`` (module docstring) after the latest key-frame; returns how many points went."""
+        keep, dropped = [], 0
+        for pid in self._recent:
+            point = self.points.get(pid)
+            if point is None:
+                continue
+            age = self.inserted - point.first_keyframe
+            if point.found_ratio < min_found_ratio or (age >= 2 and point.num_observations <= max_observations):
+                self.erase_point(pid)
+                dropped += 1
+            elif age < 3:
+                keep.append(pid)
+        self._recent = keep
+        self.points_culled += dropped
+        return dropped
 
     def _observe(self, point: MapPoint, keyframe: MapKeyframe, observation: tuple) -> None:
         for other in point.observations:

@@ -104,8 +104,8 @@ class OdometryResult:
         failures: every tracking failure, in frame order.
         seconds: total time spent in ``front_end``, ``tracking`` (prediction and the frame's pose),
             ``selector`` and ``local_mapping`` (key-frame motion, map insertion and bundle adjustment).
-        map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive`` and ``map_points`` of the
-            map at the end.
+        map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` of the
+            map at the end and ``map_points_culled`` over the run.
     """
 
     t_ns: np.ndarray
@@ -262,7 +262,8 @@ class StereoOdometry:
         poses = np.array([self._world_pose(i) for i in range(len(self._t_ns))]).reshape(-1, 4, 4)
         keyframes = [self._keyframes[i] for i in sorted(self._keyframes)]
         stats = {"keyframes_inserted": self.map.inserted, "keyframes_culled": self.map.culled,
-                 "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map)}
+                 "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map),
+                 "map_points_culled": self.map.points_culled}
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
                               dict(self.seconds), stats)
 
@@ -437,6 +438,8 @@ class StereoOdometry:
         self._keyframe_pose[record.index] = keyframe.T_world_body
         self.map.add_keyframe(record.index, record.t_ns, keyframe.T_world_body @ self.T_body_rect, record.ids,
                               record.uv, disparity, record.tracked)
+        if self.config.tracking == "local-map" and self.config.cull_map_points:
+            self.map.cull_recent_points(self.config.min_found_ratio, self.config.max_cull_observations)
         for index, T in self.back_end.add_keyframe(keyframe).items():
             self._keyframe_pose[index] = T
             if index in self.map.keyframes:

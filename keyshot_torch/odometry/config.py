@@ -81,7 +81,7 @@ class OdometryConfig:
     distance_range_ratio: float = 2.0
     min_view_cos: float = 0.5
     refine_rounds: int = 4
-    refine_iterations: int = 10
+    refine_iterations: int = 5
     prior_sigma_rad: float = 0.05
     prior_sigma_m: float = 0.05
     keyframe_pose: Literal["motion", "tracked"] = "tracked"

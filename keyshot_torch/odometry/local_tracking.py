@@ -65,6 +65,21 @@ def _inverse(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def _jacobian(p: np.ndarray, z: np.ndarray, fx: float, fy: float, baseline_m: float) -> np.ndarray:
+    """``d(u, v, u_right) / d(omega, v)`` for ``p' = exp(omega) p + v``. Shape: p ``(N, 3)`` -> ``(N, 3, 6)``."""
+    x, y = p[:, 0], p[:, 1]
+    xr = x - baseline_m
+    J = np.empty((len(p), 3, 6))
+    for row, (a, f) in enumerate(((x, fx), (None, fy), (xr, fx))):
+        if a is not None:  # u = f a / z + c, with a = x (left) or x - b (right)
+            J[:, row] = np.column_stack([-f * a * y / z ** 2, f + f * a * x / z ** 2, -f * y / z,
+                                         f / z, np.zeros(len(p)), -f * a / z ** 2])
+        else:  # v = f y / z + c
+            J[:, row] = np.column_stack([-f - f * y ** 2 / z ** 2, f * x * y / z ** 2, f * x / z,
+                                         np.zeros(len(p)), f / z, -f * y / z ** 2])
+    return J
+
+
 def refine_pose(T_rect_world: np.ndarray, points_world: np.ndarray, uv: np.ndarray, u_right: np.ndarray,
                 camera: Camera, baseline_m: float, config: OdometryConfig,
                 T_rect_world_prior: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -96,18 +111,7 @@ def refine_pose(T_rect_world: np.ndarray, points_world: np.ndarray, uv: np.ndarr
                 root = np.sqrt(threshold)
                 norm = np.sqrt(chi2)
                 weight = weight * np.where(norm > root, root / np.maximum(norm, 1e-12), 1.0)
-            d_proj = np.zeros((len(p), 3, 3))  # d(u, v, u_right) / d(p_rect)
-            d_proj[:, 0, 0] = d_proj[:, 2, 0] = c.fx / z
-            d_proj[:, 0, 2] = -c.fx * p[:, 0] / z ** 2
-            d_proj[:, 1, 1] = c.fy / z
-            d_proj[:, 1, 2] = -c.fy * p[:, 1] / z ** 2
-            d_proj[:, 2, 2] = -c.fx * (p[:, 0] - baseline_m) / z ** 2
-            d_point = np.zeros((len(p), 3, 6))  # d(p_rect) / d(omega, v) for p' = exp(omega) p + v: [-[p]x, I]
-            d_point[:, 0, 1], d_point[:, 0, 2] = p[:, 2], -p[:, 1]
-            d_point[:, 1, 0], d_point[:, 1, 2] = -p[:, 2], p[:, 0]
-            d_point[:, 2, 0], d_point[:, 2, 1] = p[:, 1], -p[:, 0]
-            d_point[:, :, 3:] = np.eye(3)
-            J = np.einsum("nij,njk->nik", d_proj, d_point) * (row_weight / sigma)[:, :, None]
+            J = _jacobian(p, z, c.fx, c.fy, baseline_m) * (row_weight / sigma)[:, :, None]
             Jw = (J * weight[:, None, None]).reshape(-1, 6)
             H = Jw.T @ J.reshape(-1, 6)
             g = Jw.T @ residual.reshape(-1)
@@ -121,7 +125,7 @@ def refine_pose(T_rect_world: np.ndarray, points_world: np.ndarray, uv: np.ndarr
             step = np.linalg.solve(H, g)
             R_step = so3_exp(step[:3])
             R, t = R_step @ R, R_step @ t + step[3:]
-            if np.linalg.norm(step) < 1e-7:
+            if np.linalg.norm(step) < 1e-6:
                 break
         p = points_world @ R.T + t
         z = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)

@@ -17,6 +17,7 @@ every decision; a batch of two streams checks the dynamic batch axis. The record
 from __future__ import annotations
 
 import json
+import logging
 import os
 import warnings
 from dataclasses import dataclass
@@ -26,7 +27,7 @@ import numpy as np
 import torch
 
 from keyshot_torch.errors import InputError
-from keyshot_torch.files import write_atomic
+from keyshot_torch.files import check_output, write_atomic
 from keyshot_torch.policy.features import FEATURE_NAMES
 from keyshot_torch.policy.runtime import (
     INPUT_NAMES,
@@ -44,6 +45,7 @@ from keyshot_torch.policy.runtime import (
 from keyshot_torch.selectors.learned import LearnedConfig
 
 PARITY_ATOL = 1e-5
+TORCH_REGISTRATION_LOGGER = "torch.onnx._internal.exporter._registration"
 OPSET = 20
 
 
@@ -130,6 +132,7 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
     checkpoint, out_path = Path(checkpoint), Path(out_path)
     if out_path.suffix != ".onnx":
         raise InputError(f"{out_path}: the exported policy file must end in .onnx")
+    check_output(out_path, (checkpoint,), kind="file")
     bundle = read_bundle(checkpoint)
     policy = bundle.build()
     example = (torch.zeros(2, len(FEATURE_NAMES)), torch.zeros(2, bundle.hidden_size))
@@ -149,12 +152,30 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
             raise RuntimeError(f"{out_path}: onnxruntime disagrees with torch: {report}")
 
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(out_path, write, keep_suffix=True)
+    write_atomic(out_path, write, (checkpoint,), keep_suffix=True)
     return out_path, report
+
+
+class _SkipTorchvisionNote(logging.Filter):
+    """Drops the dynamo exporter's "torchvision is not installed. Skipping torchvision::..." notes (one per
+    torchvision operator it registers; this graph uses none)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("torchvision is not installed")
 
 
 def _export_graph(policy: torch.nn.Module, example: tuple, path: Path, dynamo: bool) -> None:
     names = {"input_names": list(INPUT_NAMES), "output_names": list(OUTPUT_NAMES)}
+    registration = logging.getLogger(TORCH_REGISTRATION_LOGGER)
+    note_filter = _SkipTorchvisionNote()
+    registration.addFilter(note_filter)
+    try:
+        _run_exporter(policy, example, path, dynamo, names)
+    finally:
+        registration.removeFilter(note_filter)
+
+
+def _run_exporter(policy: torch.nn.Module, example: tuple, path: Path, dynamo: bool, names: dict) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # both exporters warn at length about internals of nn.GRU
         if dynamo:

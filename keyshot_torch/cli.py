@@ -8,12 +8,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
 from .errors import InputError, KeyshotError
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
 
 
 def cmd_synth(args: argparse.Namespace) -> None:
@@ -46,8 +48,12 @@ def cmd_info(args: argparse.Namespace) -> None:
 def cmd_video(args: argparse.Namespace) -> None:
     from .commands.video import video_command
 
-    _print_summary(video_command(args.input, args.out, config_path=args.config, progress=not args.quiet,
-                                 overwrite=args.overwrite))
+    summary = video_command(args.input, args.out, config_path=args.config, progress=not args.quiet,
+                            overwrite=args.overwrite)
+    if summary["truncated"]:
+        print(f"keyshot video: warning: {args.input}: read {summary['frames']} of the {summary['frames_declared']} "
+              "frames the file declares (truncated or damaged?); the run covers the frames read", file=sys.stderr)
+    _print_summary(summary)
 
 
 def cmd_score(args: argparse.Namespace) -> None:
@@ -83,7 +89,8 @@ def cmd_odometry(args: argparse.Namespace) -> None:
 
     params = load_yaml(args.selector_config) if args.selector_config is not None else None
     _print_summary(odometry_command(args.sequence, args.selector, params, mode=args.mode, config_path=args.config,
-                                    out_dir=args.out, progress=not args.quiet, frames=args.frames))
+                                    out_dir=args.out, progress=not args.quiet, frames=args.frames,
+                                    inputs=(args.selector_config,)))
 
 
 def cmd_ate(args: argparse.Namespace) -> None:
@@ -123,6 +130,10 @@ def cmd_capture(args: argparse.Namespace) -> None:
     summary = capture_command(args.source, args.policy, analytic=args.analytic, realtime=args.realtime,
                               out=args.out, progress=not args.quiet, max_frames=args.frames)
     _print_summary(summary, file=sys.stderr)
+    if summary["end_reason"] == "interrupted":  # the session ended cleanly, but the user stopped it
+        print("keyshot capture: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
 
 
 def cmd_ablate(args: argparse.Namespace) -> None:
@@ -149,6 +160,13 @@ def _print_summary(summary: dict, file=None) -> None:
         print(f"{key:<{width}}  {value}", file=file)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's error contract: a bad argument is one line on stderr (no usage block), exit 2."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from training.config import DEFAULT_CONFIG as TRAIN_CONFIG
 
@@ -160,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .selectors.learned import LearnedConfig
     from .selectors.run import FRONT_ENDS
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="keyshot",
         description="Key-frame selection for hand-held video and visual-inertial SLAM.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -293,20 +311,25 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        args.func(args)
+        code = args.func(args)
     except KeyshotError as exc:
-        print(f"keyshot {args.command}: error: {exc}", file=sys.stderr)
+        print(f"keyshot {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # the reader of stdout went away (e.g. `| head`): stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
     except (OSError, MemoryError) as exc:
-        print(f"keyshot {args.command}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"keyshot {args.command}: error: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"keyshot {args.command}: interrupted", file=sys.stderr)
-        return 130
-    return 0
+        return EXIT_INTERRUPTED
+    return code or 0
+
+
+def _one_line(exc: BaseException) -> str:
+    """The error's text on one line (a message from a library may span several)."""
+    return re.sub(r"\s*\n\s*", " ", str(exc).strip())
 
 
 if __name__ == "__main__":

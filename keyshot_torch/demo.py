@@ -33,7 +33,7 @@ from pathlib import Path
 
 from .config import PROJECT_ROOT
 from .errors import InputError
-from .files import StagedFile, write_text_atomic
+from .files import StagedFile, check_output, write_text_atomic
 from .keyshot.report import href, summary_table
 
 TRAIN_CONFIG = Path("configs/train/demo.yaml")
@@ -139,6 +139,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
     from .commands.video import video_command
 
     _check_inputs()
+    check_output(out, (PROJECT_ROOT / "configs", PROJECT_ROOT / ".." / "shared" / "data" / "euroc_gt"), kind="into")
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     steps = _Steps(7, progress)

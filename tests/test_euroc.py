@@ -427,26 +427,26 @@ def test_atomic_writes_and_staged_directories(tmp_path):
     out.mkdir()
     (out / "old.txt").write_text("old")
     with pytest.raises(RuntimeError):
-        with staged_directory(out) as staging:
+        with staged_directory(out, inputs=()) as staging:
             (staging / "new.txt").write_text("new")
             raise RuntimeError("boom")
     assert sorted(p.name for p in out.iterdir()) == ["old.txt"] and len(list(tmp_path.iterdir())) == 2
-    with staged_directory(out) as staging:
+    with staged_directory(out, inputs=()) as staging:
         (staging / "new.txt").write_text("new")
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"] and len(list(tmp_path.iterdir())) == 2
 
     # staged_files merges into a folder: other files stay, nothing appears when the block fails
     with pytest.raises(RuntimeError):
-        with staged_files(out) as staging:
+        with staged_files(out, inputs=()) as staging:
             (staging / "extra.txt").write_text("extra")
             raise RuntimeError("boom")
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"] and len(list(tmp_path.iterdir())) == 2
-    with staged_files(out) as staging:
+    with staged_files(out, inputs=()) as staging:
         (staging / "extra.txt").write_text("extra")
     assert sorted(p.name for p in out.iterdir()) == ["extra.txt", "new.txt"] and len(list(tmp_path.iterdir())) == 2
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputError, match="not a folder"):
-        with staged_files(tmp_path / "file"):
+        with staged_files(tmp_path / "file", inputs=()):
             pass
 
 

@@ -34,7 +34,7 @@ from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation.selection import precision_recall_f1
 from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import save_bundle
-from keyshot_torch.files import staged_directory
+from keyshot_torch.files import check_output, staged_directory
 
 from .config import EvaluationConfig, TrainConfig, config_hash
 from .datamodule import LabelledSequence, PolicyDataModule, segment_examples
@@ -233,6 +233,17 @@ def train_command(config_path: str | Path | None, out_dir: str | Path, progress:
     Returns the metrics (also written to ``out_dir/metrics.json``).
     """
     config = load_train_config(config_path, overrides)
-    with staged_directory(out_dir) as staging:
+    inputs = train_inputs(config, config_path)
+    check_output(out_dir, inputs, kind="folder")
+    with staged_directory(out_dir, inputs=inputs) as staging:
         return train(config, staging, progress)
+
+
+def train_inputs(config: TrainConfig, config_path: str | Path | None) -> list[Path]:
+    """The files training reads: the config file and the synth configs of its sequence sets."""
+    from keyshot_torch.synth.generate import resolve_data_path
+
+    sets = [s for split in (config.data.train, config.data.val, config.data.test) for s in split]
+    return [Path(p) for p in ([config_path] if config_path is not None else [])] + \
+        sorted({resolve_data_path(s.synth, None) for s in sets})
 

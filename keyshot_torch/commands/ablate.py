@@ -11,6 +11,7 @@ from ..evaluation.ablation import RESULTS_CSV, RESULTS_MD, config_summary, run_a
 from ..evaluation.ablation_backends import DEFAULT_BACKEND
 from ..evaluation.ablation_config import load_ablation_config
 from ..evaluation.ablation_report import relative_changes
+from ..files import check_output
 
 
 def ablate_command(config_path: str | Path, out_dir: str | Path, backend: str = DEFAULT_BACKEND,
@@ -27,6 +28,7 @@ def ablate_command(config_path: str | Path, out_dir: str | Path, backend: str = 
         InputError / FormatError: a bad config (its file and entry named), backend or worker count.
     """
     config = load_ablation_config(config_path)
+    check_output(out_dir, (config_path, *(s.path for s in config.sequences)), kind="into")
     run = run_ablation(config, out_dir, backend=backend, workers=workers, ray_address=ray_address, progress=progress)
     out_dir = Path(out_dir)
     failed = sum(1 for row in run.rows if row.get("status") != "ok")

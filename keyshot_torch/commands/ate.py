@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..evaluation.ate import DEFAULT_ALIGNMENT, MAX_DIFF_S, align_estimate, ate
+from ..files import check_output
 from ..sources.trajectory_io import read_trajectory
 
 
@@ -17,6 +18,8 @@ def ate_command(ref_path: str | Path, est_path: str | Path, align: str = DEFAULT
     Returns:
         the ``--json`` object: ``rmse, mean, median, std, min, max, sse, count, scale`` and ``alignment``.
     """
+    if plot is not None:
+        check_output(plot, (ref_path, est_path), kind="file")
     ref = read_trajectory(ref_path, order="file")
     est = read_trajectory(est_path, order="file")
     stats = ate(ref, est, align=align, max_diff_s=max_diff_s)

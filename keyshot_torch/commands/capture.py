@@ -37,7 +37,7 @@ import numpy as np
 
 from ..capture.session import CaptureSession, analytic_params, default_analytic
 from ..errors import FormatError, InputError, KeyshotError
-from ..files import StagedFile
+from ..files import StagedFile, check_output
 from ..selectors import make_selector
 from ..sources.euroc import EurocSequence
 from ..sources.open import open_sequence
@@ -120,15 +120,14 @@ def open_capture_source(path: str | Path) -> CaptureSource:
 class _EventLines:
     """Prints each event as a JSON line (flushed) and, with ``path``, writes it to a :class:`StagedFile`."""
 
-    def __init__(self, path: str | Path | None):
+    def __init__(self, path: str | Path | None, inputs=()):
         self.count = 0
         self._staged = None
         if path is not None:
             path = Path(path)
-            if path.is_dir():
-                raise InputError(f"{path}: is a folder; --out takes a file name (events.jsonl)")
+            check_output(path, inputs, kind="file")
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._staged = StagedFile(path)
+            self._staged = StagedFile(path, inputs=inputs)
 
     def emit(self, events) -> None:
         for event in events:
@@ -258,12 +257,14 @@ def capture_command(source: str | Path, policy_path: str | Path, analytic: str |
         raise InputError(f"capture frames: expected a positive frame count, got {max_frames}")
     if policy_path is None:
         raise InputError("capture: a policy file is required (--policy FILE.onnx from `keyshot export`)")
+    if out is not None:
+        check_output(out, (source, policy_path), kind="file")
     from ..policy.runtime import load_policy
 
     policy = load_policy(policy_path)
     opened = open_capture_source(source)
     session = _build_session(opened, policy, policy_path, analytic)
-    lines = _EventLines(out)
+    lines = _EventLines(out, (source, policy_path))
     replay = _Replay(session, opened, realtime)
     total = opened.total if max_frames is None else min(max_frames, opened.total or max_frames)
     try:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ..config import load_config, to_dict
 from ..errors import FormatError, InputError
-from ..files import staged_files, write_text_atomic
+from ..files import check_output, staged_files, write_text_atomic
 from ..reconstruction.config import ReconstructionConfig
 from ..reconstruction.io import write_mesh_ply, write_points_ply
 from ..reconstruction.render import save_reconstruction_png
@@ -37,6 +37,9 @@ from ..reconstruction.surface import reconstruct_surface
 from ..sources.calibration import StereoRectifier
 from ..sources.euroc import EurocSequence
 from ..sources.keyframes_csv import read_keyframes_csv
+
+
+RECONSTRUCTION_FILES = ("points.ply", "mesh.ply", "reconstruction.png", "reconstruction.json")
 
 
 def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv: str | Path | None = None,
@@ -49,12 +52,14 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
     ``config`` (a :class:`ReconstructionConfig`) is used instead of ``config_path`` when given.
     """
     started = time.perf_counter()
+    out_dir = Path(out_dir)
+    inputs = (sequence, keyframes_csv, poses_tum, config_path)
+    check_output(out_dir, inputs, kind="into", names=RECONSTRUCTION_FILES)
+    if not out_dir.parent.is_dir():
+        raise InputError(f"{out_dir}: parent folder {out_dir.parent} does not exist")
     if config is None:
         config = load_config(ReconstructionConfig, config_path)
     seq = open_stereo(sequence)
-    out_dir = Path(out_dir)
-    if not out_dir.parent.is_dir():
-        raise InputError(f"{out_dir}: parent folder {out_dir.parent} does not exist")
     if keyframes_csv is not None:
         keyframes, keyframe_source = read_keyframes_csv(keyframes_csv, seq), str(keyframes_csv)
     else:
@@ -73,7 +78,7 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
     timings["surface"] = time.perf_counter() - clock
     accuracy = _synthetic_accuracy(seq, run, cloud, mesh, poses_tum is not None, config, rectifier)
 
-    with staged_files(out_dir) as tmp:
+    with staged_files(out_dir, inputs=inputs) as tmp:
         clock = time.perf_counter()
         write_points_ply(tmp / "points.ply", cloud)
         write_mesh_ply(tmp / "mesh.ply", mesh)

@@ -20,7 +20,7 @@ def video_command(input: str | Path, out_dir: str | Path, config_path: str | Pat
         config_path: YAML of :class:`KeyShotConfig` (default: the method's published values).
     """
     out_dir = Path(out_dir)
-    prepare_out(out_dir, overwrite)
+    prepare_out(out_dir, overwrite, (input, config_path))
     source = open_sequence(input)
     config = load_config(KeyShotConfig, config_path)
     pipeline, prepare = keyshot_pipeline_for(source, config)

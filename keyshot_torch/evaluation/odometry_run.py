@@ -130,10 +130,15 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
     return metrics, (ref, aligned, stats) if stats is not None else None
 
 
-def write_odometry(result: OdometryResult, metrics: dict, plot: tuple | None, out_dir: str | Path) -> Path:
-    """Write the outputs (module docstring) into ``out_dir``, every file complete before any appears."""
+ODOMETRY_FILES = ("trajectory.tum", "keyframes.tum", "keyframes.csv", "metrics.json", "trajectory.png")
+
+
+def write_odometry(result: OdometryResult, metrics: dict, plot: tuple | None, out_dir: str | Path,
+                   inputs=()) -> Path:
+    """Write the outputs (module docstring) into ``out_dir``, every file complete before any appears; ``inputs``
+    as for :func:`~keyshot_torch.files.check_output`."""
     out_dir = Path(out_dir)
-    with staged_files(out_dir) as staging:
+    with staged_files(out_dir, inputs=inputs) as staging:
         write_tum(staging / "trajectory.tum", result.trajectory)
         write_tum(staging / "keyframes.tum", result.keyframe_trajectory)
         write_keyframes_csv(staging / "keyframes.csv", result.keyframes)

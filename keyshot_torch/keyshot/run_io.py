@@ -2,7 +2,8 @@
 ``keyshot video``, read back by ``keyshot score``).
 
 * ``keyshots.json``: ``format``, ``version``, ``input`` (absolute path), ``source`` (the source's summary),
-  ``fps``, ``frames``, ``parameters``, ``segments`` [{``start``, ``end`` (inclusive), ``keyshot``, and
+  ``fps``, ``frames``, ``frames_read`` (the frames the pass got, = ``frames``), ``frames_declared`` (what the
+  source states: a video container's count), ``truncated`` (fewer read than declared), ``parameters``, ``segments`` [{``start``, ``end`` (inclusive), ``keyshot``, and
   ``image`` (path of the key-shot image inside the run folder) when written}], ``keyshots``, ``keyframes``,
   ``loop_closures`` [{``frame``, ``matched_frame``, ``similarity``}], ``key_model_frames`` and the per-frame
   ``consistency`` (NaN written as null).
@@ -80,11 +81,15 @@ def _float_text(value: float) -> str:
 
 
 def write_keyshot_run(result: KeyShotResult, out_dir: str | Path, *, input_path: str | Path,
-                      source: dict | None = None, keyshot_images: dict[int, str] | None = None) -> None:
+                      source: dict | None = None, keyshot_images: dict[int, str] | None = None,
+                      reading: dict | None = None) -> None:
     """Write ``keyshots.json``, ``frames.csv`` and ``similarity.npz`` of ``result`` into ``out_dir``.
 
     Args:
         keyshot_images: segment index -> image path relative to ``out_dir``, for the images written.
+        reading: ``frames_read``, ``frames_declared`` and ``truncated`` of the pass over the source (see
+            :func:`keyshot_torch.keyshot.video_run.frames_reading`); default: every frame the result holds, as
+            declared.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -102,6 +107,7 @@ def write_keyshot_run(result: KeyShotResult, out_dir: str | Path, *, input_path:
         "source": plain(source or {}),
         "fps": float(result.fps),
         "frames": result.frames,
+        **(reading or {"frames_read": result.frames, "frames_declared": result.frames, "truncated": False}),
         "parameters": plain(result.parameters),
         "segments": segments,
         "keyshots": list(result.keyshots),

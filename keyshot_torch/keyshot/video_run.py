@@ -35,7 +35,7 @@ import yaml
 
 from ..config import save_config
 from ..errors import InputError
-from ..files import staged_directory
+from ..files import check_output, staged_directory
 from ..sources.open import thinned
 from ..stream import drive, opencv_threads, staged_frames
 from ..types import Frame
@@ -194,12 +194,25 @@ def _finish_images(result: KeyShotResult, collector: _Collector) -> tuple[dict[i
     return keyshot_images, thumbnails, stored_as
 
 
-def prepare_out(out_dir: Path, overwrite: bool) -> None:
+def prepare_out(out_dir: Path, overwrite: bool, inputs) -> None:
+    """Refuse ``out_dir`` before any work: an input, or an existing non-empty folder without ``overwrite``
+    (:func:`~keyshot_torch.files.check_output` for the rest)."""
+    check_output(out_dir, inputs, kind="folder")
     if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(f"{out_dir}: exists and is not a folder")
         if any(out_dir.iterdir()) and not overwrite:
             raise InputError(f"{out_dir}: folder exists and is not empty (choose another --out or overwrite it)")
+
+
+def frames_reading(source, frames_read: int) -> dict:
+    """``frames_read``, ``frames_declared`` (what the source states: a video container's count) and
+    ``truncated`` (the pass got fewer frames than declared: a truncated or damaged video)."""
+    declared = len(source) if hasattr(source, "__len__") else frames_read
+    if hasattr(source, "missing_frames"):
+        missing = source.missing_frames(frames_read)
+    else:
+        missing = max(declared - frames_read, 0)
+    return {"frames_read": int(frames_read), "frames_declared": int(declared or frames_read),
+            "truncated": missing > 0}
 
 
 def keyshot_pipeline_for(source, config=None):
@@ -221,18 +234,23 @@ def write_video_run(source, pipeline, out_dir: str | Path, *, input_path: str | 
     :func:`run_pass`. Returns the summary.
     """
     out_dir = Path(out_dir)
-    prepare_out(out_dir, overwrite)
-    with staged_directory(out_dir) as tmp:
+    inputs = (input_path, getattr(source, "path", None), getattr(source, "root", None))
+    prepare_out(out_dir, overwrite, inputs)
+    with staged_directory(out_dir, inputs=inputs) as tmp:
         result, collector, seconds = run_pass(source, pipeline, tmp, progress, prepare)
         keyshot_images, thumbnails, stored_as = _finish_images(result, collector)
         source_summary = source.summary()
-        write_keyshot_run(result, tmp, input_path=input_path, source=source_summary, keyshot_images=keyshot_images)
+        reading = frames_reading(source, result.frames)
+        write_keyshot_run(result, tmp, input_path=input_path, source=source_summary, keyshot_images=keyshot_images,
+                          reading=reading)
         if config is not None:
             save_config(config, tmp / CONFIG_FILE)
         summary = {
             "input": str(input_path),
             "format": source_summary.get("format", ""),
             "frames": result.frames,
+            "frames_declared": reading["frames_declared"],
+            "truncated": reading["truncated"],
             "fps": float(result.fps),
             "resolution": list(source_summary.get("resolution", [])),
             "segments": len(result.segments),

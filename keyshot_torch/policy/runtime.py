@@ -109,8 +109,10 @@ def read_bundle(path: str | Path, check: bool = True) -> PolicyBundle:
         raise InputError(f"{path}: policy file not found")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for a foreign or damaged file
-        raise FormatError(path, f"not a policy file or checkpoint ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # torch raises many types for a foreign or damaged file, some with long texts
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        reason = f"{type(exc).__name__}: {lines[-1][:200]}" if lines else type(exc).__name__
+        raise FormatError(path, f"not a policy file or checkpoint ({reason})") from None
     if isinstance(data, dict) and "policy" in data:
         data = data["policy"]
     if not isinstance(data, dict) or data.get("format") != BUNDLE_FORMAT:

@@ -31,6 +31,7 @@ from ..types import Frame
 from .images import check_every, check_resize
 
 DEFAULT_FPS = 30.0  # used when the container does not state a frame rate
+ESTIMATE_SLACK_FRAMES = 2  # a frame count estimated from the duration may be this far off without any loss
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,8 @@ class VideoSource:
     Attributes:
         fps: the stream's average frame rate (else its guessed rate, else ``DEFAULT_FPS``); frame_count: the
         container's claim of its number of frames (0 when unknown; the decoded count may differ); codec:
-        FFmpeg's codec name (``h264``, ``mjpeg``, ...); native_resolution: ``(width, height)`` of the stream;
+        FFmpeg's codec name (``h264``, ``mjpeg``, ...); frame_count_estimated: the container states no count and
+        ``frame_count`` is estimated from its duration; native_resolution: ``(width, height)`` of the stream;
         resize; gray.
     """
 
@@ -123,7 +125,8 @@ class VideoSource:
             rate = stream.average_rate or stream.guessed_rate
             self.fps = float(rate) if rate is not None and math.isfinite(rate) and rate > 0 else DEFAULT_FPS
             self.frame_count = max(int(stream.frames or 0), 0)
-            if self.frame_count == 0 and container.duration:  # e.g. Matroska states no count: estimate it
+            self.frame_count_estimated = self.frame_count == 0 and bool(container.duration)
+            if self.frame_count_estimated:  # e.g. Matroska states no count: estimate it from the duration
                 self.frame_count = round(container.duration / av.time_base * self.fps)
             self.codec = stream.codec_context.name
             first = next(_decode_until_error(container, threads=False), None)
@@ -148,6 +151,15 @@ class VideoSource:
 
     def __len__(self) -> int:
         return self.frame_count
+
+    def missing_frames(self, frames_read: int) -> int:
+        """How many of the frames the container declares a pass that read ``frames_read`` did not get (a
+        truncated or damaged file); 0 when none are missing, the count is unknown, or an estimated count
+        (from the duration) is off by at most ``ESTIMATE_SLACK_FRAMES``."""
+        missing = self.frame_count - int(frames_read)
+        if self.frame_count_estimated and missing <= ESTIMATE_SLACK_FRAMES:
+            return 0
+        return max(missing, 0)
 
     @property
     def resolution(self) -> tuple[int, int]:

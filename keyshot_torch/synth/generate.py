@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from ..config import project_path, save_config
 from ..errors import InputError
-from ..files import staged_directory
+from ..files import check_output, staged_directory
 from ..sources.euroc_writer import EurocWriter
 from ..types import Camera, Trajectory
 from .config import SynthConfig
@@ -64,6 +64,14 @@ def resolve_data_path(path: str, config_path: str | Path | None) -> Path:
     if found is None:
         raise InputError(f"data file {path} not found (relative to the working directory or the project root)")
     return found
+
+
+def synth_inputs(config: SynthConfig, config_path: str | Path | None = None) -> list[Path]:
+    """The files a world of ``config`` is made from: the config file and, for EuRoC playback, its ground truth."""
+    inputs = [Path(config_path)] if config_path is not None else []
+    if config.trajectory != "handheld":
+        inputs.append(resolve_data_path(config.euroc.groundtruth, config_path))
+    return inputs
 
 
 def build_world(config: SynthConfig, config_path: str | Path | None = None) -> World:
@@ -184,6 +192,8 @@ def generate_world(config: SynthConfig, out_dir: str | Path, *, config_path: str
         the summary dict (also written as ``summary.json``).
     """
     out_dir = Path(out_dir)
+    inputs = synth_inputs(config, config_path)
+    check_output(out_dir, inputs, kind="folder")
     if out_dir.exists() and not overwrite:
         raise InputError(f"{out_dir}: output folder exists (use --overwrite to replace it)")
     started = time.perf_counter()
@@ -192,7 +202,7 @@ def generate_world(config: SynthConfig, out_dir: str | Path, *, config_path: str
                                          for s in np.random.SeedSequence([config.seed, 1]).spawn(3))
     landmarks = sample_landmarks(world.scene, config.scene.landmarks_per_m2, config.scene.max_landmarks,
                                  rng_landmarks)
-    with staged_directory(out_dir) as staging:
+    with staged_directory(out_dir, inputs=inputs) as staging:
         with EurocWriter(staging, staged=False) as writer:
             for name, camera in (("cam0", world.cam0), ("cam1", world.cam1)):
                 if camera is not None:

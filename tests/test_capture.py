@@ -342,3 +342,24 @@ def test_mono_front_end_tracks_wide_frames_at_the_width_limit():
     assert obs.image_size == (800, 400) and obs.num_points > 100
     assert obs.uv[:, 0].max() < 800 and obs.uv[:, 1].max() < 400
     assert MonoFrontEnd(max_width=None).process(Frame(0, 0, image)).image_size == (1000, 500)
+
+
+def test_ctrl_c_ends_the_session_cleanly_and_exits_130(world, policies, tmp_path, monkeypatch, capsys):
+    from keyshot_torch.cli import main
+
+    process = CaptureSession.process
+
+    def interrupted(self, frame, T_world_cam=None):
+        if frame.index == 8:
+            raise KeyboardInterrupt
+        return process(self, frame, T_world_cam)
+
+    monkeypatch.setattr(CaptureSession, "process", interrupted)
+    out = tmp_path / "events.jsonl"
+    code = main(["capture", str(world), "--policy", policies["periodic"], "--out", str(out), "--quiet"])
+    captured = capsys.readouterr()
+    assert code == 130, captured.err
+    end = parse_lines(captured.out)[-1]
+    assert end["type"] == "session_end" and end["reason"] == "interrupted" and end["frames"] == 8
+    assert parse_lines(out.read_text()) == parse_lines(captured.out)
+    assert captured.err.splitlines()[-1] == "keyshot capture: interrupted"

@@ -184,12 +184,14 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.commands = {}
 
     def add(name: str, func, help_text: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text,
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         p.set_defaults(func=func)
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        parser.commands[name] = p
         return p
 
     p = add("synth", cmd_synth, "Generate a synthetic world as a EuRoC ASL folder with labels.json, "
@@ -309,7 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # named by the sub-command they were given to
+        parser.commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         code = args.func(args)
     except KeyshotError as exc:

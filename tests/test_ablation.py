@@ -141,6 +141,7 @@ def test_results_csv_has_the_slam_columns_and_empty_missing_values():
     assert table[0]["ate_rmse_m"] == "0.1" and table[1]["ate_rmse_m"] == "" and table[1]["message"] == "boom"
 
 
+@pytest.mark.slow
 def test_rerun_skips_finished_cells_and_retries_failed_ones(stereo_handheld, tmp_path, monkeypatch):
     config = ablation_config_from_dict({"kind": "slam", "seeds": [0, 1], "sequences": [str(stereo_handheld)],
                                         "selectors": ["interval", "orbslam3"]})
@@ -231,6 +232,7 @@ def _square(args: tuple[int, _Square]) -> int:
     return i * i
 
 
+@pytest.mark.slow
 def test_a_crashing_task_fails_alone_on_the_local_backend():
     tasks = [(i, _Square(crash=1)) for i in range(6)]
     outcomes = dict(run_tasks(_square, tasks, "local", workers=1))
@@ -239,6 +241,7 @@ def test_a_crashing_task_fails_alone_on_the_local_backend():
     assert outcomes == {i: Done(i * i) for i in (0, 2, 3, 4, 5)}
 
 
+@pytest.mark.slow
 def test_an_interrupt_is_no_failure_and_stops_the_local_backend_at_once():
     with pytest.raises(KeyboardInterrupt):
         guarded(_square, (0, _Square(interrupt=0)))
@@ -353,6 +356,7 @@ def _check_tiny_run(out: Path, summary: dict, workers: int) -> None:
         assert (out / plot).stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_keyshot_cell_end_to_end_scores_every_rule_its_labels_support(tmp_path):
     """200 frames (64 x 48) of a synthetic hand-held investigation: its labels carry item_in_view, so the cell
     has views scores beside items and segments, and the report judges by views."""
@@ -369,6 +373,7 @@ def test_keyshot_cell_end_to_end_scores_every_rule_its_labels_support(tmp_path):
     assert (out / "f1_vs_keyframes.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_local_backend_end_to_end(tiny_grid, tmp_path):
     config_path, cache = tiny_grid
     out = tmp_path / "local"
@@ -377,6 +382,7 @@ def test_local_backend_end_to_end(tiny_grid, tmp_path):
     _check_tiny_run(out, summary, workers=2)
 
 
+@pytest.mark.slow
 def test_ray_backend_end_to_end(tiny_grid, tmp_path):
     pytest.importorskip("ray", reason="the ray backend needs ray, which is not importable here")
     config_path, cache = tiny_grid
@@ -386,6 +392,7 @@ def test_ray_backend_end_to_end(tiny_grid, tmp_path):
     _check_tiny_run(out, summary, workers=1)
 
 
+@pytest.mark.slow
 def test_unknown_backend_is_an_input_error(tiny_grid, tmp_path):
     with pytest.raises(InputError, match="backend 'slurm'"):
         ablate_command(tiny_grid[0], tmp_path / "x", backend="slurm", progress=False)

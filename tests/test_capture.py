@@ -34,6 +34,8 @@ from keyshot_torch.synth.generate import generate_world
 from keyshot_torch.tracking.frontend import FrontEndConfig, stereo_observations
 from keyshot_torch.types import ImuSamples
 
+pytestmark = pytest.mark.slow  # end-to-end runs over whole sequences
+
 F = len(FEATURE_NAMES)
 FRAMES = 60
 WORLD = """\

@@ -89,6 +89,7 @@ def results(worlds, streamed):
 
 
 # ------------------------------------------------------------------------------------------- synthetic worlds
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_boundaries_are_the_appearance_changes(worlds, results, seed):
     labels, result = worlds[seed].labels, results[seed]
@@ -97,6 +98,7 @@ def test_boundaries_are_the_appearance_changes(worlds, results, seed):
     assert boundary_scores(predicted, true_boundaries(labels, "items"), tolerance=10)[2] >= 0.9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_every_item_stretch_has_a_keyshot(worlds, results, seed):
     keyshots = results[seed].keyshots
@@ -106,6 +108,7 @@ def test_every_item_stretch_has_a_keyshot(worlds, results, seed):
     assert set(keyshots) <= set(results[seed].keyframes)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_the_revisit_is_found_and_nothing_else(worlds, results, seed):
     found, false = revisit_hits(results[seed], worlds[seed].labels)
@@ -113,6 +116,7 @@ def test_the_revisit_is_found_and_nothing_else(worlds, results, seed):
     assert false == 0
 
 
+@pytest.mark.slow
 def test_result_shapes_and_contents(worlds, results):
     result, n = results[1], worlds[1].labels["frames"]
     assert result.frames == n and result.fps == 10.0
@@ -131,6 +135,7 @@ def test_result_shapes_and_contents(worlds, results):
     assert result.parameters["delta_frames"] == 32 and result.parameters["latency_frames"] > 32
 
 
+@pytest.mark.slow
 def test_streaming_events_match_the_result_within_the_latency(streamed, results):
     pipeline, events, flushed = streamed
     result = results[0]
@@ -142,6 +147,7 @@ def test_streaming_events_match_the_result_within_the_latency(streamed, results)
     assert pipeline.latency == 32 + 15 + 20  # δ + peak window + boundary look-ahead (window and floor)
 
 
+@pytest.mark.slow
 def test_same_input_same_result(worlds, results):
     again = run_keyshot(worlds[0].euroc, progress=False)
     first = results[0]
@@ -153,6 +159,7 @@ def test_same_input_same_result(worlds, results):
             assert a == b, f.name
 
 
+@pytest.mark.slow
 def test_the_opencv_warp_matches_the_kornia_layer(worlds):
     gray = [to_working_gray(f.image, (512, 384)) for f in worlds[0].euroc.cam0_frames(100, 102)]
     estimator = MotionEstimator()
@@ -235,6 +242,7 @@ def test_durations_scale_with_the_frame_rate():
         KeyShotConfig(analysis_rate_hz=0)
 
 
+@pytest.mark.slow
 def test_a_faster_source_is_analysed_at_10_fps(worlds, results):
     """The 10 fps world played at 20 fps, a frame without an image between each pair: the frames in between
     are not looked at, and the result is the 10 fps one at doubled frame numbers."""
@@ -280,6 +288,7 @@ def test_a_faster_source_is_analysed_at_10_fps(worlds, results):
 
 
 # ------------------------------------------------------------------------------------------- the selector
+@pytest.mark.slow
 def test_keyshot_selector_gives_the_pipeline_keyframes(worlds):
     seq = worlds[1]
     frames = list(seq.euroc.cam0_frames(0, 70))

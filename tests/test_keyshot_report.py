@@ -340,6 +340,7 @@ def _decoded_frames(path: Path) -> list[np.ndarray]:
     return frames
 
 
+@pytest.mark.slow
 def test_video_command_end_to_end_on_a_pan(tmp_path):
     video = _pan_video(tmp_path / "pan.avi")
     summary = video_command(video, tmp_path / "run", progress=False)
@@ -361,6 +362,7 @@ def test_video_command_end_to_end_on_a_pan(tmp_path):
     assert len(list((tmp_path / "run" / "keyshots").iterdir())) == 2  # unchosen candidates removed
 
 
+@pytest.mark.slow
 def test_video_command_analyses_a_faster_video_at_10_fps(tmp_path):
     slow = read_keyshot_run(Path(video_command(_pan_video(tmp_path / "pan10.avi"), tmp_path / "run10",
                                                progress=False)["out"])).result

@@ -184,6 +184,7 @@ def _max_drift_m(trajectory) -> float:
     return float(np.linalg.norm(trajectory.positions_xyz - trajectory.positions_xyz[0], axis=1).max())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["stereo", "stereo-inertial"])
 def test_real_static_euroc_stays_still(tmp_path, mode):
     path = shared_path("euroc_micro_V1_01")
@@ -244,6 +245,7 @@ def mh01_flight(tmp_path_factory) -> EurocSequence:
     return EurocSequence(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("selector", ["geometric", "orbslam3"])
 def test_synthetic_mh01_flight_is_tracked_with_small_ate(mh01_flight, selector):
     result, _ = run_odometry(mh01_flight, selector, None, OdometryConfig(), progress=False)

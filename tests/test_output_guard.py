@@ -225,6 +225,7 @@ def test_export_into_a_folder_is_refused_before_reading_the_checkpoint(capsys, t
     assert code == 2 and "is a folder" in err and ".tmp-" not in err, err
 
 
+@pytest.mark.slow
 def test_a_truncated_video_says_how_many_frames_it_read(capsys, tmp_path):
     import av
 

@@ -353,6 +353,7 @@ def reconstruction(world, tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
     """Measured on this world: the cloud lies a median 18.5 mm (95th percentile 130 mm) from the true quads;
     of the landmarks the key-frames see up to 3 m away 84 % have a point within 2 cm (96 % within 5 cm),
@@ -405,6 +406,7 @@ def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
     assert np.median(mesh_distance) < 0.05
 
 
+@pytest.mark.slow
 def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, tmp_path):
     """Ground truth written as a TUM file and key-frames as keyframes.csv reproduce the run exactly."""
     from keyshot_torch.sources.euroc import EurocSequence
@@ -439,6 +441,7 @@ def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, 
     assert np.allclose(from_body, from_cam0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_poses_in_another_frame_are_aligned_before_scoring(world, reconstruction, tmp_path):
     """Ground truth moved by a rigid motion (as an odometry's own world frame would be) scores the same."""
     from keyshot_torch.geometry import so3_exp
@@ -461,6 +464,7 @@ def test_poses_in_another_frame_are_aligned_before_scoring(world, reconstruction
     assert moved["mesh_median_mm"] == pytest.approx(truth["mesh_median_mm"], rel=0.1)
 
 
+@pytest.mark.slow
 def test_budget_bounds_the_command_cloud(world, tmp_path):
     config = replace(FAST, voxel=replace(FAST.voxel, max_points=30_000), surface=SurfaceConfig(poisson_depth=5))
     summary = reconstruct_command(world, tmp_path / "out", ground_truth=True, progress=False, config=config)
@@ -486,6 +490,7 @@ def test_poses_interpolated_between_samples():
     assert not found[0]  # the two poses around are 50 ms apart, more than allowed
 
 
+@pytest.mark.slow
 def test_bad_inputs_name_what_is_wrong(world, tmp_path):
     from keyshot_torch.sources.euroc import EurocSequence
     from keyshot_torch.sources.trajectory_io import write_tum

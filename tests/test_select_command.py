@@ -14,6 +14,8 @@ from keyshot_torch.synth.generate import generate_world
 from keyshot_torch.tracking.frontend import stereo_observations
 from conftest import shared_path
 
+pytestmark = pytest.mark.slow  # end-to-end runs over whole sequences
+
 
 def test_real_static_euroc_window_gives_no_visual_keyframes():
     """The vehicle stands still in this window: only the first frame is a key-frame, whatever the rule."""

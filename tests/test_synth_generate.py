@@ -14,6 +14,8 @@ from keyshot_torch.synth.config import RenderConfig, SynthConfig
 from keyshot_torch.synth.generate import generate_world
 from keyshot_torch.synth.world import SyntheticSequence
 
+pytestmark = pytest.mark.slow  # end-to-end runs over whole sequences
+
 QUIET = RenderConfig(noise_std=0.0)
 
 

@@ -244,6 +244,7 @@ def synthetic(tmp_path_factory):
     return front_end, checked, truth.depth.numpy(), truth.normals.numpy()
 
 
+@pytest.mark.slow
 def test_rendered_world_depths_and_positions_are_right(synthetic):
     front_end, observations, depth, _ = synthetic
     camera = front_end.camera
@@ -266,6 +267,7 @@ def test_rendered_world_depths_and_positions_are_right(synthetic):
     assert np.median(np.concatenate(position_errors)) < 0.02
 
 
+@pytest.mark.slow
 def test_rendered_world_normals_are_right(synthetic):
     _, observations, _, normals = synthetic
     angles = []
@@ -279,6 +281,7 @@ def test_rendered_world_normals_are_right(synthetic):
     assert np.median(np.concatenate(angles)) < 10.0
 
 
+@pytest.mark.slow
 def test_rendered_world_ground_truth_pose_matches_the_rig(synthetic):
     front_end, observations, _, _ = synthetic
     assert front_end.baseline_m == pytest.approx(0.11, abs=1e-6)

@@ -117,6 +117,7 @@ def test_keyframe_scores_match_within_the_tolerance_one_to_one():
     assert scores["f1"] == pytest.approx(2 * (1 / 3) * (1 / 2) / (1 / 3 + 1 / 2))
 
 
+@pytest.mark.slow
 def test_lightning_fast_dev_run(tiny_synth, tmp_path):
     config = tiny_train_config(tiny_synth, tmp_path / "cache")
     datamodule = PolicyDataModule(config)
@@ -131,6 +132,7 @@ def test_lightning_fast_dev_run(tiny_synth, tmp_path):
     assert {"val/loss", "val/f1"} <= set(trainer.callback_metrics)
 
 
+@pytest.mark.slow
 def test_train_export_round_trip_with_onnxruntime_parity(tiny_synth, tmp_path, monkeypatch):
     monkeypatch.setenv("HOME", str(tmp_path / "home"))  # onnxruntime's cache
     config_path = tmp_path / "train.yaml"

@@ -1,4 +1,4 @@
-"""No command writes over, or deletes, its own input (csvio.check_output and the staging helpers), errors name the
+"""No command writes over, or deletes, its own input (files.check_output and the staging helpers), errors name the
 user's paths and never the temporaries, and a truncated video says so."""
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 
 from keyshot_torch.cli import main
 from keyshot_torch.errors import InputError
-from keyshot_torch.sources.csvio import check_output, staged_directory, staged_files, write_atomic
+from keyshot_torch.files import check_output, staged_directory, staged_files, write_atomic
 from conftest import shared_path
 
 
@@ -177,7 +177,7 @@ def test_reconstruct_checks_its_output_before_any_work(capsys, tmp_path, monkeyp
     def no_work(*args, **kwargs):
         raise AssertionError("the sequence was opened before the output was checked")
 
-    monkeypatch.setattr(reconstruct, "_open_stereo", no_work)
+    monkeypatch.setattr(reconstruct, "open_stereo", no_work)
     target = tmp_path / "out"
     target.write_text("x")
     code, _, err = run(capsys, "reconstruct", shared_path("euroc_micro_V1_01"), "--out", target, "--quiet")

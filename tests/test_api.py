@@ -37,6 +37,7 @@ def test_keyshots_of_a_video_equal_the_pipeline_run():
     assert keyshot_torch.keyshots(video, {"delta_s": 2.0}).parameters["config"]["delta_s"] == 2.0
 
 
+@pytest.mark.slow
 def test_select_on_the_real_euroc_window_equals_the_selector_run():
     path = shared_path("euroc_micro_V1_01")
     selection = keyshot_torch.select(path, "vins")

@@ -203,6 +203,7 @@ def test_export_of_random_bytes_is_one_line(capsys, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["junk.pt"]
 
 
+@pytest.mark.slow
 def test_export_prints_no_torchvision_notes(capsys, caplog, tmp_path):
     from keyshot_torch.policy.model import KeyframePolicyNet
     from keyshot_torch.policy.features import FEATURE_NAMES

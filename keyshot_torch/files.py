@@ -57,7 +57,7 @@ def _inside(path: Path, folder: Path) -> bool:
     return path != folder and folder in path.parents
 
 
-def check_output(path: str | Path, inputs=(), *, kind: str, names=()) -> Path:
+def check_output(path: str | Path, inputs=(), *, kind: str, names=(), replace_file: bool = False) -> Path:
     """Raise :class:`InputError` unless writing the output ``path`` can neither write over nor delete an input.
 
     Every command calls it on each output before any work, and the staging helpers below call it again.
@@ -69,6 +69,8 @@ def check_output(path: str | Path, inputs=(), *, kind: str, names=()) -> Path:
             folder: whatever was there is deleted) or ``"into"`` (files named ``names`` are put into the
             folder ``path``, created when missing; the rest of it is kept).
         names: for ``"into"``, the names that will be written (replaced) inside ``path``.
+        replace_file: for ``"folder"``, accept an existing file at ``path`` (the library's
+            :class:`StagedDirectory` replaces one; the commands refuse it).
 
     Refused: an output that is an input; an output that contains an input (replacing or deleting it would
     take the input with it; for ``"into"`` too, since the folder holds the input); a replaced path that exists
@@ -83,7 +85,7 @@ def check_output(path: str | Path, inputs=(), *, kind: str, names=()) -> Path:
         raise InputError(f"{path}: the root folder cannot be an output")
     if kind == "file" and path.is_dir():
         raise InputError(f"{path}: is a folder; expected a file name for this output")
-    if kind != "file" and path.exists() and not path.is_dir():
+    if kind != "file" and path.exists() and not path.is_dir() and not (kind == "folder" and replace_file):
         raise InputError(f"{path}: exists and is not a folder")
     ancestor = next((p for p in target.parents if p.exists()), None)
     if ancestor is not None and not ancestor.is_dir():
@@ -184,11 +186,11 @@ class StagedFile:
 class StagedDirectory:
     """An empty temporary sibling folder (:attr:`path`) of ``out_dir`` to fill: :meth:`commit` puts it in place of
     ``out_dir`` (an existing ``out_dir`` is renamed aside first and removed last, and put back if the rename
-    fails), :meth:`discard` removes it. ``out_dir`` is checked against ``inputs`` first (:func:`check_output`, kind
-    ``"folder"``: an existing file there is refused, not replaced)."""
+    fails), :meth:`discard` removes it; a file at ``out_dir`` is replaced too. ``out_dir`` is checked against
+    ``inputs`` first (:func:`check_output`, kind ``"folder"``)."""
 
     def __init__(self, out_dir: str | Path, inputs=()):
-        check_output(out_dir, inputs, kind="folder")
+        check_output(out_dir, inputs, kind="folder", replace_file=True)
         self.user = Path(out_dir)
         self.out_dir = _absolute(out_dir)
         self.path = _sibling(self.out_dir, "tmp")

@@ -66,7 +66,7 @@ def test_staged_directory_puts_the_old_folder_back_when_the_rename_fails(tmp_pat
 
     monkeypatch.setattr(files.os, "replace", fail_on_staging)
     with pytest.raises(OSError, match="disk full"):
-        with staged_directory(out) as staging:
+        with staged_directory(out, inputs=()) as staging:
             (staging / "new.txt").write_text("new")
     assert [p.name for p in out.iterdir()] == ["old.txt"] and [p.name for p in tmp_path.iterdir()] == ["out"]
 

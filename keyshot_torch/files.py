@@ -2,10 +2,16 @@
 
 Every output of the package is written under a temporary sibling name and renamed when complete, so an interrupted
 or failed run never leaves a half-written file or folder at the path the user named.
+
+Wall-clock timings are kept apart from results: a command that measures its own time writes it to ``timing.json``
+beside its results (:func:`write_timing`), never into them, so the results files of two identical runs are
+byte-identical and the timing files are the only ones that differ (``docs/architecture.md``, "Results and
+timings", lists them per command).
 """
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 from contextlib import contextmanager
@@ -86,3 +92,18 @@ def write_csv_atomic(path: Path, header: list[str], rows: list[list]) -> None:
             writer.writerows(rows)
 
     write_atomic(path, write)
+
+
+TIMING_JSON = "timing.json"
+
+
+def timing_text(timing: dict) -> str:
+    """``timing`` (plain JSON values: seconds, milliseconds, counts) as the text of ``timing.json``."""
+    return json.dumps(timing, indent=1, allow_nan=False) + "\n"
+
+
+def write_timing(out_dir: str | Path, timing: dict) -> Path:
+    """Write ``out_dir/timing.json`` (atomically); returns its path."""
+    path = Path(out_dir) / TIMING_JSON
+    write_text_atomic(path, timing_text(timing))
+    return path

@@ -231,7 +231,7 @@ def test_video_run_writes_every_output_with_the_right_images(tmp_path):
     assert summary["frames"] == 50 and summary["segments"] == 5 and summary["loop_closures"] == 1
     assert summary["keyshot_frames"] == "5, 15, 25, 35, 44"
     for name in ("keyshots.json", "frames.csv", "similarity.npz", "consistency.png", "similarity_matrix.png",
-                 "scene_similarity.png", "report.html"):
+                 "scene_similarity.png", "report.html", "timing.json"):
         assert (out / name).is_file(), name
     images = sorted(p.name for p in (out / "keyshots").iterdir())
     assert images == ["segment_000_frame_00005.jpg", "segment_001_frame_00015.jpg", "segment_002_frame_00025.jpg",
@@ -247,7 +247,7 @@ def test_video_run_writes_every_output_with_the_right_images(tmp_path):
         assert abs(float(thumb.mean()) - _gray_level(frame)) < 2
     html_text = (out / "report.html").read_text()
     referenced = _referenced_files(html_text)
-    assert len(referenced) == 3 + 5 + 2
+    assert len(referenced) == 1 + 3 + 5 + 2  # timing.json, plots, key-shots, closure frames
     for relative in referenced:
         assert (out / relative).is_file(), relative
     assert "not stored" not in html_text

@@ -194,7 +194,9 @@ def test_real_static_euroc_stays_still(tmp_path, mode):
     assert _max_drift_m(trajectory) < 0.01
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["groundtruth"] and metrics["ate"]["count"] > 80 and metrics["ate"]["alignment"] == "se3"
-    assert set(metrics["time_per_frame_ms"]) == {"front_end", "selector", "back_end"}
+    assert "time_per_frame_ms" not in metrics
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    assert set(timing["time_per_frame_ms"]) == {"front_end", "selector", "back_end"}
     assert (tmp_path / "trajectory.png").stat().st_size > 0
     lines = (tmp_path / "keyframes.csv").read_text().splitlines()
     assert lines[0] == "t_ns,frame_index,reason" and len(lines) == 11 and lines[1].endswith(",0,first")

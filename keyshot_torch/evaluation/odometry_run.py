@@ -11,7 +11,9 @@ into ``out_dir`` by an atomic rename, so a failed run leaves no partial output):
   ``{R, t}``), ``rpe`` (consecutive 1 s frame pairs, ``delta`` and ``unit``); without it (or when there are too
   few poses to align) those keys are null and ``note`` says why. Always: ``frames``, ``keyframes`` (count),
   ``keyframe_reasons``, ``tracking_failures`` (count) and ``failures`` (each with frame, stage, detail and
-  recovery), ``time_per_frame_ms`` ``{front_end, selector, back_end}``, and the run's settings;
+  recovery), and the run's settings; no wall-clock time, so two identical runs write identical files;
+* ``timing.json``: ``time_per_frame_ms`` ``{front_end, selector, back_end}`` (:func:`odometry_timing`), the
+  only output that differs between two identical runs;
 * ``trajectory.png`` (with ground truth): top view and error over time (evaluation/plots).
 
 Selector parameters follow the mode where the user leaves them unset: ORB-SLAM3's ``sensor`` is ``stereo`` or
@@ -25,7 +27,7 @@ from pathlib import Path
 
 from ..config import from_dict, load_yaml
 from ..errors import InputError
-from ..files import staged_files
+from ..files import staged_files, write_timing
 from ..odometry import OdometryConfig, OdometryResult, StereoOdometry
 from ..odometry.backend import ImuModel
 from ..odometry.config import MODES
@@ -99,8 +101,7 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
         reasons[str(d.reason)] = reasons.get(str(d.reason), 0) + 1
     metrics = {"groundtruth": sequence.groundtruth is not None, "ate": None, "ate_keyframes": None, "rpe": None,
                "frames": result.frames, "keyframes": len(result.keyframes), "keyframe_reasons": reasons,
-               "tracking_failures": len(result.failures), "failures": [f.to_dict() for f in result.failures],
-               "time_per_frame_ms": result.ms_per_frame()}
+               "tracking_failures": len(result.failures), "failures": [f.to_dict() for f in result.failures]}
     if sequence.groundtruth is None:
         metrics["note"] = f"no ground truth ({sequence.mav0 / GROUNDTRUTH_DIR} is absent): ATE and RPE not computed"
         return metrics, None
@@ -123,6 +124,11 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
     return metrics, (ref, aligned, stats) if stats is not None else None
 
 
+def odometry_timing(result: OdometryResult) -> dict:
+    """``timing.json`` content: ``time_per_frame_ms`` per stage (``front_end``, ``selector``, ``back_end``)."""
+    return {"time_per_frame_ms": result.ms_per_frame()}
+
+
 def write_odometry(result: OdometryResult, metrics: dict, plot: tuple | None, out_dir: str | Path) -> Path:
     """Write the outputs (module docstring) into ``out_dir``, every file complete before any appears."""
     out_dir = Path(out_dir)
@@ -131,6 +137,7 @@ def write_odometry(result: OdometryResult, metrics: dict, plot: tuple | None, ou
         write_tum(staging / "keyframes.tum", result.keyframe_trajectory)
         write_keyframes_csv(staging / "keyframes.csv", result.keyframes)
         (staging / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
+        write_timing(staging, odometry_timing(result))
         if plot is not None:
             plot_trajectories(*plot, staging / "trajectory.png")
     return out_dir

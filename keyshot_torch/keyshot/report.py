@@ -83,8 +83,8 @@ def _closures_table(result: KeyShotResult, thumbnails: dict[int, str], stored_as
 
 def render_report(result: KeyShotResult, summary: dict, plots: dict[str, str], keyshot_images: dict[int, str],
                   thumbnails: dict[int, str] | None = None, stored_as: dict[int, int] | None = None,
-                  parameters_text: str = "") -> str:
-    """The report page as text.
+                  parameters_text: str = "", timing_file: str | None = None) -> str:
+    """The report page as text: the same for the same results (no wall-clock time in it).
 
     Args:
         summary: key -> value lines of the summary table.
@@ -93,12 +93,15 @@ def render_report(result: KeyShotResult, summary: dict, plots: dict[str, str], k
         thumbnails: frame -> thumbnail image (relative) for the loop-closure table.
         stored_as: frame -> the frame whose thumbnail stands for it, where not the frame itself.
         parameters_text: the run's parameters (YAML or JSON), shown folded.
+        timing_file: the run's timings (relative), linked below the summary when given.
     """
     title = f"Key-shots: {summary.get('input', '')}"
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
         f"<title>{html.escape(str(title))}</title><style>{_STYLE}</style></head><body>",
         f"<h1>{html.escape(str(title))}</h1>", summary_table(summary),
+        *([f'<p>Wall-clock timings: <a href="{href(timing_file)}">{html.escape(str(timing_file))}</a> (kept out of '
+           "the results, so identical runs give identical files).</p>"] if timing_file else []),
         "<h2>Consistency</h2>", _image(plots.get("consistency"), "consistency curve", "plot"),
         "<h2>Contact sheet: the key-shot of every segment</h2>", _contact_sheet(result, keyshot_images),
         "<h2>Key-frame x frame similarity</h2>", _image(plots.get("similarity_matrix"), "similarity matrix", "plot"),
@@ -114,9 +117,10 @@ def render_report(result: KeyShotResult, summary: dict, plots: dict[str, str], k
 
 def write_report(out_dir: str | Path, result: KeyShotResult, summary: dict, plots: dict[str, str],
                  keyshot_images: dict[int, str], thumbnails: dict[int, str] | None = None,
-                 stored_as: dict[int, int] | None = None, parameters_text: str = "") -> Path:
+                 stored_as: dict[int, int] | None = None, parameters_text: str = "",
+                 timing_file: str | None = None) -> Path:
     """Write ``report.html`` into ``out_dir`` (arguments as for :func:`render_report`); returns its path."""
     path = Path(out_dir) / REPORT_HTML
-    path.write_text(render_report(result, summary, plots, keyshot_images, thumbnails, stored_as, parameters_text),
-                    encoding="utf-8")
+    path.write_text(render_report(result, summary, plots, keyshot_images, thumbnails, stored_as, parameters_text,
+                                  timing_file), encoding="utf-8")
     return path

@@ -8,7 +8,9 @@ leaves nothing behind):
 * ``keyshots/segment_XXX_frame_YYYYY.jpg``: the key-shot of every segment, at the source's resolution;
 * ``thumbnails/frame_YYYYY.jpg``: both frames of every loop closure, small;
 * ``consistency.png``, ``similarity_matrix.png``, ``scene_similarity.png`` (:mod:`keyshot_torch.keyshot.plots`);
-* ``report.html`` (:mod:`keyshot_torch.keyshot.report`); ``keyshot_config.yaml``: the configuration used.
+* ``report.html`` (:mod:`keyshot_torch.keyshot.report`); ``keyshot_config.yaml``: the configuration used;
+* ``timing.json``: the pass's wall-clock ``seconds`` and ``frames_per_second``, the only file that differs
+  between two identical runs (:func:`keyshot_torch.files.write_timing`).
 
 Images come from the single decoding pass. The pipeline analyses a source faster than the method's 10 fps
 every ``stride``-th frame, so only those frames are converted (a video's straight to the working gray size by
@@ -35,7 +37,7 @@ import yaml
 
 from ..config import save_config
 from ..errors import InputError
-from ..files import staged_directory
+from ..files import TIMING_JSON, staged_directory, write_timing
 from ..sources.open import thinned
 from ..stream import drive, opencv_threads, staged_frames
 from ..types import Frame
@@ -242,13 +244,15 @@ def write_video_run(source, pipeline, out_dir: str | Path, *, input_path: str | 
             "key_models": len(result.key_model_frames),
             "analysed_every": int(getattr(pipeline, "stride", 1)),
             "latency_frames": int(pipeline.latency),
-            "seconds": seconds,
-            "frames_per_second": result.frames / seconds if seconds > 0 else 0.0,
         }
         plots = write_plots(result, tmp)
         parameters = plain(result.parameters) or (plain(config) if config is not None else {})
         parameters_text = yaml.safe_dump(parameters, sort_keys=False) if parameters else ""
-        write_report(tmp, result, summary, plots, keyshot_images, thumbnails, stored_as, parameters_text)
+        timing = {"seconds": seconds, "frames_per_second": result.frames / seconds if seconds > 0 else 0.0}
+        write_timing(tmp, timing)
+        write_report(tmp, result, summary, plots, keyshot_images, thumbnails, stored_as, parameters_text,
+                     TIMING_JSON)
+    summary.update(timing)
     summary["keyshot_frames"] = ", ".join(map(str, result.keyshots))
     summary["out"] = str(out_dir)
     summary["report"] = str(out_dir / REPORT_HTML)

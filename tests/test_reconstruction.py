@@ -363,7 +363,7 @@ def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
 
     out, summary = reconstruction
     assert sorted(p.name for p in out.iterdir()) == ["mesh.ply", "points.ply", "reconstruction.json",
-                                                     "reconstruction.png"]
+                                                     "reconstruction.png", "timing.json"]
     assert not list(out.parent.glob(".out.tmp-*"))
     report = json.loads((out / "reconstruction.json").read_text())
     seq = SyntheticSequence(world)
@@ -397,12 +397,22 @@ def test_reconstruction_matches_the_true_surfaces(world, reconstruction):
     assert report["points_merged"] < 0.6 * report["points_without_merging"]
     assert report["points_without_merging"] == sum(k["new_points"] for k in report["keyframes"])
     assert [k["cloud_points"] for k in report["keyframes"]][-1] == report["points_merged"] >= len(cloud)
-    assert report["voxel_size_m"] == FAST.voxel.voxel_size_m and "merge" in report["timings_s"]
+    assert report["voxel_size_m"] == FAST.voxel.voxel_size_m and "timings_s" not in report
+    assert "merge" in json.loads((out / "timing.json").read_text())["timings_s"]
     mesh = read_mesh_ply(out / "mesh.ply")
     assert len(mesh.triangles) == report["mesh_triangles"] > 1000
     mesh_distance = distance_to_quads(mesh.vertices_xyz, scene.quads)
     print(f"mesh: {len(mesh.triangles)} triangles, vertices a median {np.median(mesh_distance) * 1e3:.1f} mm off")
     assert np.median(mesh_distance) < 0.05
+
+
+def test_an_identical_run_writes_identical_files_but_its_timings(world, reconstruction, tmp_path):
+    out, _ = reconstruction
+    reconstruct_command(world, tmp_path / "again", ground_truth=True, progress=False, config=FAST)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "again").iterdir())
+    different = [n for n in names if (out / n).read_bytes() != (tmp_path / "again" / n).read_bytes()]
+    assert different in ([], ["timing.json"])  # timings can be equal only by chance
 
 
 def test_tum_poses_and_keyframe_list_give_the_same_cloud(world, reconstruction, tmp_path):

@@ -17,8 +17,9 @@ Inputs and the choices made where they are open:
 
 Outputs (``out_dir``): ``points.ply`` (merged cloud after outlier removal, world frame), ``mesh.ply``
 (trimmed Poisson mesh), ``reconstruction.json`` (per key-frame point counts before and after merging,
-voxel size, timings, the config) and ``reconstruction.png``. They are written into a temporary folder next
-to ``out_dir`` and moved into it at the end, so a failed run leaves nothing half-written.
+voxel size, the config), ``reconstruction.png`` and ``timing.json`` (``timings_s`` per step, the only file
+that differs between two identical runs). They are written into a temporary folder next to ``out_dir`` and
+moved into it at the end, so a failed run leaves nothing half-written.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from pathlib import Path
 
 from ..config import load_config, to_dict
 from ..errors import FormatError, InputError
-from ..files import staged_files, write_text_atomic
+from ..files import staged_files, write_text_atomic, write_timing
 from ..reconstruction.config import ReconstructionConfig
 from ..reconstruction.io import write_mesh_ply, write_points_ply
 from ..reconstruction.render import save_reconstruction_png
@@ -94,10 +95,11 @@ def reconstruct_command(sequence: str | Path, out_dir: str | Path, keyframes_csv
             "bounds_min_xyz": cloud.positions_xyz.min(0).tolist() if len(cloud) else None,
             "bounds_max_xyz": cloud.positions_xyz.max(0).tolist() if len(cloud) else None,
             "accuracy": accuracy,
-            "timings_s": timings, "keyframes": run["keyframes"], "skipped_keyframes": run["skipped"],
+            "keyframes": run["keyframes"], "skipped_keyframes": run["skipped"],
             "config": to_dict(config),
         }
         write_text_atomic(tmp / "reconstruction.json", json.dumps(report, indent=1) + "\n")
+        write_timing(tmp, {"timings_s": timings})
     return {"out": str(out_dir), "poses": pose_source, "keyframes": report["keyframes_used"],
             "skipped": len(run["skipped"]), "points_without_merging": report["points_without_merging"],
             "points_merged": len(voxel_map), "points": len(cloud), "mesh_triangles": len(mesh.triangles),

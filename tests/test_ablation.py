@@ -29,10 +29,14 @@ from keyshot_torch.evaluation.ablation_config import (
 )
 from keyshot_torch.evaluation.ablation_report import (
     SLAM_COLUMNS,
+    TIMING_COLUMNS,
     keyshot_markdown,
+    keyshot_timing_markdown,
     relative_changes,
     results_csv_text,
     slam_markdown,
+    slam_timing_markdown,
+    timing_csv_text,
 )
 
 MH01 = str(PROJECT_ROOT / "configs" / "synth" / "euroc_mh01.yaml")
@@ -127,7 +131,10 @@ def test_relative_change_is_the_change_of_the_paired_means():
     assert stereo["total_ms_per_frame_change_pct"] == pytest.approx(9.0)  # 109 / 100 - 1
     assert changes[("geo", "stereo-inertial")]["ate_rmse_m_change_pct"] == pytest.approx(-50.0)
     text = slam_markdown(rows, "t", "orbslam3", seeds=1)
-    assert "| geo | stereo | -25.0 % | +0.0 % | +0.0 % | +9.0 % | 2 |" in text
+    assert "| geo | stereo | -25.0 % | +0.0 % | 2 |" in text
+    timing = slam_timing_markdown(rows, "t", "orbslam3")
+    assert "| geo | stereo | +0.0 % | +9.0 % | 2 |" in timing and "| geo | 1.00 | 405.7 | 1.00 | 40.0 |" in timing
+    assert "ms per frame" not in text and "total time" not in text
     assert "## Failed cells" in text and "orbslam3__c__seed0__stereo" in text
     ate_table = text.split("## ATE RMSE [m]")[1].split("## ")[0]
     assert "1 of the 8 values behind this table are missing" in ate_table  # 2 variants x 4 columns x 1 seed
@@ -137,8 +144,11 @@ def test_results_csv_has_the_slam_columns_and_empty_missing_values():
     rows = [_row("geo", "a", 0, "stereo", 0.1, 5.0), {**_row("geo", "a", 1, "stereo", None, None, "error"),
                                                       "message": "boom"}]
     table = list(csv.DictReader(results_csv_text(rows, "slam").splitlines()))
-    assert tuple(table[0].keys()) == SLAM_COLUMNS
+    assert tuple(table[0].keys()) == SLAM_COLUMNS and not any("ms_per_frame" in c or "wall" in c for c in SLAM_COLUMNS)
     assert table[0]["ate_rmse_m"] == "0.1" and table[1]["ate_rmse_m"] == "" and table[1]["message"] == "boom"
+    timing = list(csv.DictReader(timing_csv_text(rows, "slam").splitlines()))
+    assert tuple(timing[0].keys()) == TIMING_COLUMNS["slam"]
+    assert timing[0]["total_ms_per_frame"] == "5.0" and timing[1]["total_ms_per_frame"] == ""
 
 
 def test_rerun_skips_finished_cells_and_retries_failed_ones(stereo_handheld, tmp_path, monkeypatch):
@@ -205,6 +215,7 @@ def test_keyshot_report_judges_by_views_and_falls_back_to_items():
             _keyshot_row("a", "real", 0, None, views=False), _keyshot_row("a", "real", 1, None, status="error")]
     text = keyshot_markdown(rows, "t", seeds=2, tolerance=5)
     assert "views P | views R | views F1 | items P" in text and "`views` (the rule the method is judged by)" in text
+    assert "ms/frame" not in text and "| variant | ms/frame | cells |" in keyshot_timing_markdown(rows, "t")
     scores = text.split("## Scores")[1].split("## ")[0]
     assert "| a | 0.800 | 0.600 | 0.700 | 0.500 |" in scores  # views P, R, F1 (mean of the synth seeds), items P
     f1 = text.split("## Boundary F1 (views rule; items where the labels lack item_in_view) per sequence")[1]
@@ -349,6 +360,11 @@ def _check_tiny_run(out: Path, summary: dict, workers: int) -> None:
     assert int(rows["every4"]["keyframes"]) == 3  # frames 0, 4, 8
     text = (out / "results.md").read_text()
     assert "## Change against orbslam3" in text and "| every4 | stereo |" in text
+    with open(out / "timing.csv") as f:
+        timing = {row["cell"]: row for row in csv.DictReader(f)}
+    assert all(float(timing[row["cell"]]["total_ms_per_frame"]) > 0 for row in rows.values() if row["status"] == "ok")
+    assert "## Processing time" in (out / "timing.md").read_text() and "## Processing time" not in text
+    assert all(not Path(row["sequence_path"]).is_absolute() for row in rows.values())  # the cached world
     for plot in ("ate_vs_keyframes.png", "trajectories.png", "ate_cdf.png"):
         assert (out / plot).stat().st_size > 1000
 

@@ -11,7 +11,10 @@ Run folder ``DIR``:
   cells whose definition changed run again. Changes of the code itself are not seen: remove ``cells/`` then;
 * ``runs/<cell>/``: a slam cell's odometry outputs (``trajectory.tum``, ``keyframes.tum``, ``keyframes.csv``,
   ``metrics.json``), which the plots read back;
-* ``results.csv``, ``results.md`` and the plots (:mod:`.ablation_report`), rewritten at the end of every run.
+* ``results.csv``, ``results.md`` and the plots (:mod:`.ablation_report`), rewritten at the end of every run;
+  a sequence inside ``DIR`` (the cache) is named relative to it, so two identical runs give the same bytes;
+* ``timing.csv``, ``timing.md``: the cells' wall-clock times, kept out of the results (the rows of ``cells/``
+  and the ``timing.json`` of each ``runs/<cell>/`` hold them too).
 
 Per cell, slam: :func:`~keyshot_torch.evaluation.odometry_run.run_odometry` and
 :func:`~keyshot_torch.evaluation.odometry_run.odometry_metrics` over the first ``frames`` frames, with the cell's seed
@@ -37,13 +40,16 @@ from ..errors import InputError
 from ..files import write_text_atomic
 from .ablation_backends import DEFAULT_BACKEND, Done, check_backend, run_tasks
 from .ablation_config import AblationConfig, Cell, expand_cells, synth_config_dict
-from .ablation_report import keyshot_markdown, results_csv_text, slam_markdown, write_plots
+from .ablation_report import (keyshot_markdown, keyshot_timing_markdown, results_csv_text, slam_markdown,
+                              slam_timing_markdown, timing_csv_text, write_plots)
 
 CELLS_DIR = "cells"
 CACHE_DIR = "cache"
 RUNS_DIR = "runs"
 RESULTS_CSV = "results.csv"
 RESULTS_MD = "results.md"
+TIMING_CSV = "timing.csv"
+TIMING_MD = "timing.md"
 
 
 def _digest(data) -> str:
@@ -304,14 +310,28 @@ def _record(out_dir: Path, row: dict) -> dict:
     return row
 
 
+def _relative_sequence(row: dict, out_dir: Path) -> dict:
+    """``row`` with a ``sequence_path`` inside ``out_dir`` (a cached world) relative to it."""
+    path = row.get("sequence_path")
+    if path and Path(path).is_relative_to(out_dir):
+        return {**row, "sequence_path": Path(path).relative_to(out_dir).as_posix()}
+    return row
+
+
 def write_results(config: AblationConfig, rows: list[dict], out_dir: Path) -> list[str]:
-    """``results.csv``, ``results.md`` and the plots of ``rows``; returns the plot file names."""
-    write_text_atomic(out_dir / RESULTS_CSV, results_csv_text(rows, config.kind))
+    """``results.csv``, ``results.md``, the plots, ``timing.csv`` and ``timing.md`` of ``rows``; returns the plot
+    file names."""
+    write_text_atomic(out_dir / RESULTS_CSV, results_csv_text([_relative_sequence(r, out_dir) for r in rows],
+                                                              config.kind))
+    write_text_atomic(out_dir / TIMING_CSV, timing_csv_text(rows, config.kind))
     title = f"Ablation {config.source.stem if config.source else ''} ({config.kind})".replace("  ", " ")
     if config.kind == "slam":
         text = slam_markdown(rows, title, config.baseline, len(config.seeds))
+        timing = slam_timing_markdown(rows, title, config.baseline)
     else:
         text = keyshot_markdown(rows, title, len(config.seeds), config.tolerance)
+        timing = keyshot_timing_markdown(rows, title)
+    write_text_atomic(out_dir / TIMING_MD, timing)
     plots = write_plots(rows, config.kind, out_dir)
     if plots:
         text += "\n## Plots\n\n" + "\n".join(f"![{name}]({name})" for name in plots) + "\n"

@@ -1,4 +1,6 @@
-"""The ablation's outputs: ``results.csv`` (one tidy row per cell), ``results.md`` (tables) and plots.
+"""The ablation's outputs: ``results.csv`` (one tidy row per cell), ``results.md`` (tables) and plots, and
+apart from them the wall-clock timings, ``timing.csv`` (a row per cell) and ``timing.md`` (tables), so that the
+results files of two identical runs are byte-identical.
 
 Aggregation rules:
 
@@ -30,14 +32,16 @@ from ..figure import new_figure, save_png
 from .selection import BOUNDARY_RULES
 
 COMMON_COLUMNS = ("cell", "kind", "variant", "selector", "sequence", "seed", "mode", "status", "message",
-                  "frames", "keyframes", "wall_s")
+                  "frames", "keyframes")
 SLAM_COLUMNS = COMMON_COLUMNS + ("tracking_failures", "ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m",
-                                 "ate_keyframes_rmse_m", "front_end_ms_per_frame", "selector_ms_per_frame",
-                                 "back_end_ms_per_frame", "total_ms_per_frame", "sequence_path", "run_dir")
+                                 "ate_keyframes_rmse_m", "sequence_path", "run_dir")
 SCORES = {"precision": "P", "recall": "R", "f1": "F1"}  # a boundary rule's columns and their table labels
 KEYSHOT_COLUMNS = (COMMON_COLUMNS + ("segments",)
                    + tuple(f"{rule}_{score}" for rule in BOUNDARY_RULES for score in SCORES)
-                   + ("revisit_precision", "revisit_recall", "loop_closures", "ms_per_frame", "sequence_path"))
+                   + ("revisit_precision", "revisit_recall", "loop_closures", "sequence_path"))
+TIMING_COLUMNS = {"slam": ("cell", "status", "wall_s", "front_end_ms_per_frame", "selector_ms_per_frame",
+                           "back_end_ms_per_frame", "total_ms_per_frame"),
+                  "keyshot": ("cell", "status", "wall_s", "ms_per_frame")}
 HEADLINE_RULE, FALLBACK_RULE = "views", "items"
 PAPER_NOTE = ("The geometric method's paper reports, against ORB-SLAM3's rules on EuRoC, about 26 % lower ATE "
               "(-26 %) for about 9 % more processing time (+9 %).")
@@ -47,14 +51,20 @@ def columns_for(kind: str) -> tuple[str, ...]:
     return SLAM_COLUMNS if kind == "slam" else KEYSHOT_COLUMNS
 
 
-def results_csv_text(rows: list[dict], kind: str) -> str:
-    """The rows as CSV with the kind's columns (missing values empty)."""
+def results_csv_text(rows: list[dict], kind: str, columns: tuple[str, ...] | None = None) -> str:
+    """The rows as CSV with the kind's columns (or ``columns``; missing values empty)."""
+    columns = columns or columns_for(kind)
     text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=columns_for(kind), extrasaction="ignore", lineterminator="\n")
+    writer = csv.DictWriter(text, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for row in rows:
-        writer.writerow({key: "" if row.get(key) is None else row.get(key) for key in columns_for(kind)})
+        writer.writerow({key: "" if row.get(key) is None else row.get(key) for key in columns})
     return text.getvalue()
+
+
+def timing_csv_text(rows: list[dict], kind: str) -> str:
+    """``timing.csv``: every cell's wall-clock times (:data:`TIMING_COLUMNS`)."""
+    return results_csv_text(rows, kind, TIMING_COLUMNS[kind])
 
 
 # ------------------------------------------------------------------------------------------------ numbers
@@ -139,7 +149,6 @@ def slam_markdown(rows: list[dict], title: str, baseline: str | None, seeds: int
     """``results.md`` of a slam grid (tables described in the module docstring)."""
     variants = list(dict.fromkeys(r["variant"] for r in rows))
     columns = list(dict.fromkeys((r["sequence"], r["mode"]) for r in rows))
-    modes = list(dict.fromkeys(r["mode"] for r in rows))
     header = ["selector", *(f"{s} {m}" for s, m in columns), "mean"]
     failed = [r for r in rows if r.get("status") != "ok"]
     parts = [f"# {title}\n", f"{len(rows)} cells ({len(rows) - len(failed)} finished, {len(failed)} failed); "
@@ -151,6 +160,21 @@ def slam_markdown(rows: list[dict], title: str, baseline: str | None, seeds: int
                                      seeds)
         parts.append(f"## {name}\n\n" + _md_table(header, lines)
                      + _missing_note(missing, len(variants), len(columns), seeds))
+    if baseline is not None:
+        metrics = ("ate_rmse_m", "keyframes")
+        change_lines = [[c["variant"], c["mode"], *(_signed(c[f"{m}_change_pct"]) for m in metrics), str(c["pairs"])]
+                        for c in relative_changes(rows, baseline, metrics)]
+        parts.append(f"## Change against {baseline} (ratio of means over the cells both finished)\n\n"
+                     + _md_table(["selector", "mode", "ATE", "key-frames", "pairs"], change_lines, 2)
+                     + f"\n{PAPER_NOTE} Processing times: `timing.md`.\n")
+    parts.append(_failures(failed))
+    return "\n".join(parts)
+
+
+def slam_timing_markdown(rows: list[dict], title: str, baseline: str | None) -> str:
+    """``timing.md`` of a slam grid: processing time per variant and mode, and its change against the baseline."""
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    modes = list(dict.fromkeys(r["mode"] for r in rows))
     time_header = ["selector", *(f"{kind} {m}" for m in modes for kind in ("selector", "total"))]
     time_lines = []
     for variant in variants:
@@ -160,17 +184,28 @@ def slam_markdown(rows: list[dict], title: str, baseline: str | None, seeds: int
             line += [_format(_mean([r.get("selector_ms_per_frame") for r in mine]), 2),
                      _format(_mean([r.get("total_ms_per_frame") for r in mine]), 1)]
         time_lines.append(line)
-    parts.append("## Processing time [ms per frame] (mean over sequences and seeds; total = front end + selector "
-                 "+ back end)\n\n" + _md_table(time_header, time_lines))
+    parts = [f"# {title}: wall-clock timings\n",
+             "## Processing time [ms per frame] (mean over sequences and seeds; total = front end + selector "
+             "+ back end)\n\n" + _md_table(time_header, time_lines)]
     if baseline is not None:
-        metrics = ("ate_rmse_m", "keyframes", "selector_ms_per_frame", "total_ms_per_frame")
+        metrics = ("selector_ms_per_frame", "total_ms_per_frame")
         change_lines = [[c["variant"], c["mode"], *(_signed(c[f"{m}_change_pct"]) for m in metrics), str(c["pairs"])]
                         for c in relative_changes(rows, baseline, metrics)]
         parts.append(f"## Change against {baseline} (ratio of means over the cells both finished)\n\n"
-                     + _md_table(["selector", "mode", "ATE", "key-frames", "selector time", "total time", "pairs"],
-                                 change_lines, 2) + f"\n{PAPER_NOTE}\n")
-    parts.append(_failures(failed))
+                     + _md_table(["selector", "mode", "selector time", "total time", "pairs"], change_lines, 2)
+                     + f"\n{PAPER_NOTE}\n")
     return "\n".join(parts)
+
+
+def keyshot_timing_markdown(rows: list[dict], title: str) -> str:
+    """``timing.md`` of a keyshot grid: milliseconds per frame per variant (mean over sequences and seeds)."""
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    lines = []
+    for variant in variants:
+        mine = [r for r in _ok(rows) if r["variant"] == variant]
+        lines.append([variant, _format(_mean([r.get("ms_per_frame") for r in mine]), 1), str(len(mine))])
+    return (f"# {title}: wall-clock timings\n\n## Whole run of the method [ms per frame] (mean over sequences "
+            "and seeds)\n\n" + _md_table(["variant", "ms/frame", "cells"], lines))
 
 
 def headline_rule(row: dict) -> str:
@@ -204,9 +239,8 @@ def keyshot_markdown(rows: list[dict], title: str, seeds: int, tolerance: int) -
     for variant in variants:
         mine = [r for r in _ok(rows) if r["variant"] == variant]
         lines.append([variant, *(_format(_mean([r.get(m) for r in mine]), 3) for m, _ in metrics),
-                      _format(_mean([r.get("keyframes") for r in mine]), 1),
-                      _format(_mean([r.get("ms_per_frame") for r in mine]), 1), str(len(mine))])
-    header = ["variant", *(label for _, label in metrics), "key-frames", "ms/frame", "cells"]
+                      _format(_mean([r.get("keyframes") for r in mine]), 1), str(len(mine))])
+    header = ["variant", *(label for _, label in metrics), "key-frames", "cells"]
     parts = [f"# {title}\n", f"{len(rows)} cells ({len(rows) - len(failed)} finished, {len(failed)} failed); "
              f"boundary tolerance {tolerance} frames. Boundary rules: `views` (the rule the method is judged by): "
              "where the rendered view leaves one item and reaches the next (needs the labels' per-frame "

@@ -150,8 +150,11 @@ trainer: {{max_epochs: 3, log_every_n_steps: 1}}
     out = tmp_path / "run"
     metrics = train_command(config_path, out, progress=False)
     for name in ("policy.pt", "checkpoints/last.ckpt", "logs/metrics.csv", "learning_curve.png", "metrics.json",
-                 "parity_features.npz", "train_config.yaml"):
+                 "parity_features.npz", "train_config.yaml", "timing.json"):
         assert (out / name).is_file(), name
+    assert "seconds" not in (out / "metrics.json").read_text()  # timings only in timing.json
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["seconds"]["total"] >= timing["seconds"]["fit"] > 0 and len(timing["dagger_seconds"]) == 3
     assert metrics["dagger"][0]["dagger_round"] == 1 and metrics["dagger"][0]["added_segments"] > 0
     assert json.loads((out / "metrics.json").read_text())["config_hash"] == metrics["config_hash"]
     columns = next(csv.reader((out / "logs/metrics.csv").open()))

@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 import yaml
 
 from keyshot_torch.errors import InputError, KeyshotError
+from keyshot_torch.files import TIMING_JSON
 
 from .config import DEFAULT_CONFIG
 from .run import train_command
@@ -38,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"python -m training: error: {exc}", file=sys.stderr)
         return 2
     pooled = metrics["test"]["pooled"]
-    print(f"trained in {metrics['seconds']['total']:.0f} s; test key-frame F1 {pooled['f1']:.3f}, "
+    seconds = json.loads((Path(args.out) / TIMING_JSON).read_text())["seconds"]["total"]
+    print(f"trained in {seconds:.0f} s; test key-frame F1 {pooled['f1']:.3f}, "
           f"count error {pooled['count_error']:+.1%} -> {args.out}")
     return 0
 

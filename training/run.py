@@ -12,7 +12,8 @@ Written to ``DIR`` (atomically: a temporary folder renamed at the end):
 ``checkpoints/last.ckpt`` the Lightning checkpoint (embeds the same policy under ``"policy"``)
 ``logs/metrics.csv``      the CSVLogger log (``train/loss``, ``val/loss``, ``val/f1``, ``val/keyframe_f1``, ...)
 ``learning_curve.png``    losses and F1 per epoch
-``metrics.json``          timings, data sizes, test scores (per sequence, per kind, pooled)
+``metrics.json``          data sizes, DAgger rounds, test scores (per sequence, per kind, pooled)
+``timing.json``           wall-clock seconds per step and per DAgger round (kept out of ``metrics.json``)
 ``parity_features.npz``   the features of one test roll-out (``export`` checks onnxruntime against torch on them)
 ``train_config.yaml``     the exact config
 ========================  ==============================================================================
@@ -33,7 +34,7 @@ from keyshot_torch.config import from_dict, load_yaml, save_config
 from keyshot_torch.errors import InputError
 from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import save_bundle
-from keyshot_torch.files import staged_directory
+from keyshot_torch.files import staged_directory, write_timing
 
 from .config import EvaluationConfig, TrainConfig, config_hash
 from .datamodule import LabelledSequence, PolicyDataModule, segment_examples
@@ -97,6 +98,7 @@ class DaggerCallback(L.Callback):
         self.config = config
         self.rounds_done = 0
         self.history: list[dict] = []
+        self.seconds: list[float] = []  # per entry of ``history``
 
     def on_train_epoch_end(self, trainer: L.Trainer, module: PolicyModule) -> None:
         d, epoch = self.config.dagger, trainer.current_epoch + 1
@@ -121,8 +123,8 @@ class DaggerCallback(L.Callback):
                 added += len(examples)
             self.rounds_done += 1
             entry.update(dagger_round=self.rounds_done, added_segments=added)
-        entry["seconds"] = time.perf_counter() - started
         self.history.append(entry)
+        self.seconds.append(time.perf_counter() - started)
 
 
 def plot_learning_curve(metrics_csv: Path, out_png: Path, tolerance: int = EvaluationConfig.tolerance) -> None:
@@ -203,8 +205,6 @@ def train(config: TrainConfig, out_dir: Path, progress: bool = True) -> dict:
     save_config(config, out_dir / "train_config.yaml")
     metrics = {
         "config_hash": digest,
-        "seconds": {"data": data_seconds, "labels_features": labels_seconds, "fit": fit_seconds,
-                    "total": time.perf_counter() - started},
         "data": {split: {"sequences": len(seqs), "frames": int(sum(len(s.observations) for s in seqs)),
                          "teacher_keyframes": int(sum(s.teacher[1:].sum() for s in seqs)),
                          "teacher_reasons": _reasons(seqs)}
@@ -215,6 +215,9 @@ def train(config: TrainConfig, out_dir: Path, progress: bool = True) -> dict:
         "test": test,
     }
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    write_timing(out_dir, {"seconds": {"data": data_seconds, "labels_features": labels_seconds, "fit": fit_seconds,
+                                       "total": time.perf_counter() - started},
+                           "dagger_seconds": dagger.seconds})
     return metrics
 
 
@@ -231,7 +234,7 @@ def train_command(config_path: str | Path | None, out_dir: str | Path, progress:
                   overrides: dict | None = None) -> dict:
     """``keyshot train``: train with the config file into ``out_dir`` (replaced if it exists), atomically.
 
-    Returns the metrics (also written to ``out_dir/metrics.json``).
+    Returns the metrics (also written to ``out_dir/metrics.json``; the timings are in ``out_dir/timing.json``).
     """
     config = load_train_config(config_path, overrides)
     with staged_directory(out_dir) as staging:

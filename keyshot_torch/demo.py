@@ -16,6 +16,10 @@ Steps (each writes one folder of ``out``; the page shows their pictures and tabl
    key-shot method's longest segment (ground-truth poses), with accuracy against the true geometry.
 6. ``ablation/``: a small ablation grid (``configs/ablation/demo_small.yaml``).
 
+The wall-clock times (per step, the odometry's milliseconds per frame, the capture latencies, the
+reconstruction's seconds) go to ``timing.json`` beside ``index.html``, not into the page, so two identical demo
+runs give the same page.
+
 The repository's ``configs/`` are read from the project root (an editable install or a source checkout); the
 EuRoC-like worlds (steps 3, 4 and 6) fly the real EuRoC ground-truth trajectories of ``../shared/data/euroc_gt``
 (see ``../shared/data/SOURCES.md``), which the demo checks for before it starts.
@@ -33,6 +37,7 @@ from pathlib import Path
 
 from .config import PROJECT_ROOT
 from .errors import InputError
+from .files import TIMING_JSON, write_timing
 from .keyshot.report import href, summary_table
 
 TRAIN_CONFIG = Path("configs/train/demo.yaml")
@@ -184,8 +189,19 @@ def _fmt(value) -> str:
     return "-" if value is None else str(value)
 
 
+def is_timing_key(key: str) -> bool:
+    """Whether a command summary's ``key`` holds a wall-clock time (seconds, milliseconds, a rate)."""
+    return (key in ("seconds", "frames_per_second") or key.endswith(("_ms", "_ms_per_frame", "_seconds"))
+            or key.startswith("latency_"))
+
+
+def _timings(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if is_timing_key(k)}
+
+
 def _summary(summary: dict) -> str:
-    return summary_table({k: v for k, v in summary.items() if not isinstance(v, (dict, list))})
+    return summary_table({k: v for k, v in summary.items()
+                          if not isinstance(v, (dict, list)) and not is_timing_key(k)})
 
 
 def _link(path: str, text: str | None = None) -> str:
@@ -198,9 +214,10 @@ def _img(path: str, width: int = 900) -> str:
 
 def _write_index(out: Path, results: dict, seconds: dict) -> Path:
     odometry = results["odometry"]
-    odo_rows = [[name, s["frames"], s["keyframes"], s["ate_rmse_m"], s["ate_keyframes_rmse_m"],
-                 sum(v for k, v in s.items() if k.endswith("_ms_per_frame")), s.get("selector_ms_per_frame")]
+    odo_rows = [[name, s["frames"], s["keyframes"], s["ate_rmse_m"], s["ate_keyframes_rmse_m"]]
                 for name, s in odometry.items()]
+    timing = {"steps_s": seconds, "odometry": {name: _timings(s) for name, s in odometry.items()},
+              "capture": _timings(results["capture"]), "reconstruction": _timings(results["reconstruction"])}
     geo, orb = (odometry[n]["ate_rmse_m"] for n in SELECTORS)
     change = f"{100 * (geo - orb) / orb:+.1f} %" if geo is not None and orb else "-"
     segment = results["segment"]
@@ -218,8 +235,7 @@ def _write_index(out: Path, results: dict, seconds: dict) -> Path:
         "<h2>3. Key-frame odometry: the geometric selector against ORB-SLAM3's rules</h2>",
         f"<p>Stereo, {EUROC_FRAMES} frames of the EuRoC-like world ({_link('euroc/summary.json')}). ATE (SE(3)-"
         f"aligned RMSE) change of the geometric selector against ORB-SLAM3's rules: <b>{change}</b>.</p>",
-        _table(odo_rows, ["selector", "frames", "key-frames", "ATE rmse (m)", "key-frame ATE rmse (m)",
-                          "ms / frame", "selector ms / frame"]),
+        _table(odo_rows, ["selector", "frames", "key-frames", "ATE rmse (m)", "key-frame ATE rmse (m)"]),
         "".join(_img(f"odometry/{n}/trajectory.png", 440) for n in SELECTORS),
         "<h2>4. The learned policy</h2>",
         f"<p>Trained with the geometric teacher ({_link('policy/metrics.json')}); exported: "
@@ -237,13 +253,15 @@ def _write_index(out: Path, results: dict, seconds: dict) -> Path:
         f"<h2>6. A small ablation</h2><p>{_link('ablation/results.csv')}, {_link('ablation/results.md')}</p>",
         f"<pre>{html.escape(ablation_text)}</pre>",
         "".join(_img(f"ablation/{p.name}", 440) for p in sorted((out / "ablation").glob("*.png"))),
-        "<h2>Time per step</h2>", _table([[k, f"{v:.1f} s"] for k, v in seconds.items()], ["step", "time"]),
+        f"<h2>Timings</h2><p>Wall-clock times (per step, ms per frame, latencies) are kept out of this page: "
+        f"{_link(TIMING_JSON)}, {_link('ablation/timing.md')}.</p>",
     ]
     page = ("<!doctype html><html><head><meta charset='utf-8'><title>keyshot_torch demo</title><style>"
             "body{font-family:sans-serif;margin:2em;max-width:1000px}table{border-collapse:collapse;margin:.5em 0}"
             "td,th{border:1px solid #ccc;padding:2px 8px;text-align:left}pre{background:#f6f6f6;padding:.5em;"
             "overflow-x:auto;font-size:12px}</style></head><body><h1>keyshot_torch demo</h1>"
             + "\n".join(sections) + "</body></html>\n")
+    write_timing(out, timing)
     index = out / "index.html"
     tmp = index.with_suffix(".html.tmp")
     tmp.write_text(page)

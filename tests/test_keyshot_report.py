@@ -13,6 +13,7 @@ import pytest
 from keyshot_torch.keyshot.frame_store import EncodedFrame, FrameKeeper, encode_frame
 from keyshot_torch.commands.video import video_command
 from keyshot_torch.keyshot.video_run import write_video_run
+from keyshot_torch.keyshot.spill import RECORDS_DIR
 from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.keyshot.pipeline import run_keyshot
 from keyshot_torch.keyshot.plots import plot_consistency, plot_scene_similarity, plot_similarity_matrix
@@ -359,6 +360,7 @@ def test_video_command_end_to_end_on_a_pan(tmp_path):
     for relative in _referenced_files(html_text):
         assert (tmp_path / "run" / relative).is_file(), relative
     assert len(list((tmp_path / "run" / "keyshots").iterdir())) == 2  # unchosen candidates removed
+    assert not (tmp_path / "run" / RECORDS_DIR).exists()  # the spilled per-frame records are gone
 
 
 def test_video_command_analyses_a_faster_video_at_10_fps(tmp_path):

@@ -159,3 +159,28 @@ def test_similarity_matrix_is_mean_cell_intersection():
     assert appearance_similarity_matrix(disjoint, other)[0, 0] == 0.0
     with pytest.raises(ShapeError):
         appearance_similarity_matrix(histograms[:1], histograms[:, :2])
+
+
+@pytest.mark.parametrize("floor", [None, 0.05])
+def test_a_segmenter_without_history_decides_exactly_the_same_in_bounded_memory(floor):
+    """A long curve of dwells and dips (flat floors too), seeded intermediate key-frames: the segmenter that drops
+    the values it no longer reads emits the same events at the same pushes as the one that keeps them all."""
+    rng = np.random.default_rng(7)
+    n = 6000
+    curve = 0.7 + 0.05 * smooth(rng.standard_normal(n), 3.0)
+    for m in rng.choice(np.arange(50, n - 50), 60, replace=False):
+        curve -= 0.5 * bump(n, m, rng.uniform(2, 8))
+    params = SegmentParams(20, 0.25, 2.0, 15, 2.0, 40, seed=5, boundary_depth_both=0.2, boundary_floor=floor)
+    full, bounded = StreamingSegmenter(params), StreamingSegmenter(params, keep_history=False)
+    held = []
+    for value in curve:
+        assert full.push(value) == bounded.push(value)
+        held.append(bounded.held)
+    assert full.finish() == bounded.finish()
+    assert (full.segments, full.keyframes, full.boundaries) == (bounded.segments, bounded.keyframes,
+                                                                bounded.boundaries)
+    assert len(full.segments) > 20 and len(full.keyframes) > 100
+    assert full.held == 3 * n and max(held) < 3 * (StreamingSegmenter.DROP_EVERY + 2 * full.latency)
+    assert bounded.consistency[n - 1] == curve[-1] and len(bounded.consistency) == n
+    with pytest.raises(IndexError, match="dropped|outside"):
+        bounded.consistency[0]

@@ -33,11 +33,14 @@ Choices:
   before the next segment's; the result has a row for every frame (:meth:`KeyShotPipeline.result`).
 * Frame numbers in events and in the result are positions in the processed stream (0..N-1); key-frames,
   key-shots, loop closures and key models are multiples of ``stride``.
-* Memory is bounded by the stack's ring buffer of ``2δ + 1`` similarity maps and motions; what grows with
-  the length of the video is the result itself: O(N) per-frame scalars, the key models and their per-frame
-  similarities (``scene_similarity``, ``(N, M)``), and, for the ``(K, N)`` similarity matrix, each analysed
-  frame's 6 x 6 x 16 scene histogram as float16 (1.1 kB, 41 MB an hour at 10 fps). Both matrices are float32
-  and widened to all N frames by :meth:`KeyShotPipeline.result` (an hour at 30 fps with 1000 key-frames: 430 MB).
+* Memory is bounded by the stack's ring buffer of ``2δ + 1`` similarity maps and motions and the segmenter's
+  recent values; what grows with the length of the video is the material of the result
+  (:class:`~keyshot_torch.keyshot.spill.FrameRecords`): O(N) per-frame scalars, the per-frame similarities
+  to the key models (``scene_similarity``, ``(N, M)``), and, for the ``(K, N)`` similarity matrix, each analysed
+  frame's 6 x 6 x 16 scene histogram as float16 (1.1 kB, 41 MB an hour at 10 fps), held in memory unless
+  :meth:`KeyShotPipeline.spill_to` sends them to files as they are made (then only the key models grow). Both
+  matrices are float32 and widened to all N frames by :meth:`KeyShotPipeline.result` (an hour at 30 fps with
+  1000 key-frames: 430 MB).
 
 Latency: an event about frame t is emitted while frame ``t + latency`` is processed at the latest, with
 ``latency = stride * (δ + segmenter latency)`` (revisits are reported at once).
@@ -61,6 +64,7 @@ from ..appearance.motion import MotionEstimate, MotionEstimator
 from .result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
 from .scene_model import SceneModels
 from .segment import SegmentParams, StreamingSegmenter, appearance_similarity_matrix
+from .spill import FrameRecords
 from .stack import SpaceTimeStack
 
 
@@ -189,7 +193,8 @@ class KeyShotPipeline:
                                            self.config.scene_bins)
         self._stack = SpaceTimeStack(appearance.grid, appearance.working_size, self._delta, self._sigma,
                                      self.config.track_break)
-        self._segmenter = StreamingSegmenter(segment_params(self.config, rate))
+        self._segmenter = StreamingSegmenter(segment_params(self.config, rate), keep_history=False)
+        self._records = FrameRecords(self._scene_shape())
         frames = KeyShotConfig.frames
         self._scene = SceneModels(
             alpha=self.config.alpha_at(rate),
@@ -199,17 +204,11 @@ class KeyShotPipeline:
             exclude_recent=frames(self.config.revisit_exclude_s, rate),
             leave_threshold=self.config.revisit_leave_threshold,
             release=self.config.revisit_release,
-            stability=self.config.key_model_stability)
+            stability=self.config.key_model_stability,
+            rows=self._records.scene_rows)
         self.latency = self.stride * (self._stack.latency + self._segmenter.latency)
         self._previous: np.ndarray | None = None
         self._measured = 0  # frames through measure() (or the measuring part of process())
-        self._t_ns: list[int] = []  # every frame
-        # per analysed frame:
-        self._motion_params: list[tuple[float, float, float, float]] = []
-        self._confidence: list[float] = []
-        self._flags: list[str | None] = []
-        self._mean_similarity: list[float] = []
-        self._scene_histograms: list[np.ndarray] = []
         self._finished = False
 
     @property
@@ -266,7 +265,22 @@ class KeyShotPipeline:
     @property
     def frames(self) -> int:
         """Frames processed so far."""
-        return len(self._t_ns)
+        return self._records.frames
+
+    def spill_to(self, folder: str | Path) -> None:
+        """Append the per-frame records to files in ``folder`` as they are made, instead of keeping them in
+        memory (:class:`~keyshot_torch.keyshot.spill.FrameRecords`); call before the first frame, keep the
+        folder until :meth:`result` has returned, then :meth:`close`."""
+        self._records.spill_to(folder)
+
+    def close(self) -> None:
+        """Close the files of spilled records."""
+        self._records.close()
+
+    @property
+    def held_records(self) -> int:
+        """Per-frame values held in memory (records and the segmenter's history): bounded once spilled."""
+        return self._records.held + self._segmenter.held
 
     @property
     def decided(self) -> int:
@@ -283,12 +297,13 @@ class KeyShotPipeline:
         """The latest frame's ``mean_similarity``, ``motion_confidence``, ``motion_flag`` and the number of
         ``key_models`` so far (empty before the first frame); a frame the pipeline did not analyse has the flag
         :data:`SKIPPED`, confidence 0 and the mean similarity of the analysed frame before it."""
-        if not self._flags:
+        if self._records.last_analysed is None:
             return {}
         analysed = self.analyses(self.frames - 1)
-        return {"mean_similarity": self._mean_similarity[-1],
-                "motion_confidence": self._confidence[-1] if analysed else 0.0,
-                "motion_flag": self._flags[-1] if analysed else SKIPPED,
+        mean_similarity, confidence, flag = self._records.last_analysed
+        return {"mean_similarity": mean_similarity,
+                "motion_confidence": confidence if analysed else 0.0,
+                "motion_flag": flag if analysed else SKIPPED,
                 "key_models": len(self._scene.key_model_frames)}
 
     def measure(self, frame: Frame) -> MeasuredFrame:
@@ -316,9 +331,10 @@ class KeyShotPipeline:
         if self._finished:
             raise InputError("KeyShotPipeline.process: the pipeline was finished; create a new one")
         position = self.frames
-        if self._t_ns and int(frame.t_ns) <= self._t_ns[-1]:
+        last_t_ns = self._records.last_t_ns
+        if last_t_ns is not None and int(frame.t_ns) <= last_t_ns:
             raise InputError(f"frame {frame.index}: t_ns {int(frame.t_ns)} does not increase "
-                             f"(the previous frame is at {self._t_ns[-1]})")
+                             f"(the previous frame is at {last_t_ns})")
         if isinstance(frame, MeasuredFrame):
             if frame.position != position:
                 raise InputError(f"frame {frame.index}: measured at position {frame.position}, processed at "
@@ -330,14 +346,14 @@ class KeyShotPipeline:
                                  "processed before an unmeasured one")
             measured = self.measure(frame)
             gray, motion = measured.image, measured.motion
-        self._t_ns.append(int(frame.t_ns))
+        self._records.add_frame(int(frame.t_ns))
         if not self.analyses(position):
             return []
         return [self._event(e) for e in self._analyse(gray, motion)]
 
     def _analyse(self, gray: np.ndarray, motion: MotionEstimate) -> list[KeyShotEvent]:
         """Steps 2-5 on one analysed frame; events in analysed-frame numbers."""
-        index = len(self._flags)
+        index = self._records.analysed
         current = gray.astype(np.float32) * np.float32(1.0 / 255.0)
         if self._previous is None:
             columns, rows = self.config.appearance.grid
@@ -348,19 +364,21 @@ class KeyShotPipeline:
         scene = self._scene_cells.histograms(self._scene_cells.bins_uint8(gray)).astype(np.float32)
         self._previous = current
         m = motion.matrix
-        self._motion_params.append((0.5 * (m[0, 0] + m[1, 1]), 0.5 * (m[1, 0] - m[0, 1]), m[0, 2], m[1, 2]))
-        self._confidence.append(motion.confidence)
-        self._flags.append(motion.flag)
-        self._mean_similarity.append(float(similarity.mean()))
-        self._scene_histograms.append(scene.astype(np.float16))
+        self._records.add_analysed((0.5 * (m[0, 0] + m[1, 1]), 0.5 * (m[1, 0] - m[0, 1]), m[0, 2], m[1, 2]),
+                                   motion.confidence, motion.flag, float(similarity.mean()), scene)
 
         events = []
         for _, accumulated in self._stack.push(similarity, motion.matrix, motion.ok):
-            events += self._segmenter.push(float(accumulated.mean()))
+            events += self._push_consistency(float(accumulated.mean()))
         closure = self._scene.update(index, scene)
         if closure is not None:
             events.append(KeyShotEvent("revisit", index, loop_closure=closure))
         return sorted(events, key=lambda e: e.index)
+
+    def _push_consistency(self, value: float) -> list[KeyShotEvent]:
+        events = self._segmenter.push(value)
+        self._records.add_consistency(value)
+        return events
 
     def finish(self) -> list[KeyShotEvent]:
         """Decide everything still held back (end of the sequence); later calls return nothing."""
@@ -369,7 +387,7 @@ class KeyShotPipeline:
         self._finished = True
         events = []
         for _, accumulated in self._stack.finish():
-            events += self._segmenter.push(float(accumulated.mean()))
+            events += self._push_consistency(float(accumulated.mean()))
         events += self._segmenter.finish()
         return sorted((self._event(e) for e in events), key=lambda e: e.index)
 
@@ -382,26 +400,25 @@ class KeyShotPipeline:
         analysed frames.
         """
         self.finish()
-        segmenter, scene = self._segmenter, self._scene
+        segmenter, scene, records = self._segmenter, self._scene, self._records
         n = self.frames
         keyframes = tuple(self._frame(f) for f in segmenter.keyframes)
-        histograms = np.stack(self._scene_histograms) if self._flags else np.zeros((0,) + self._scene_shape(),
-                                                                                   np.float16)
+        histograms = records.histograms.array()
         matrix = appearance_similarity_matrix(histograms[list(segmenter.keyframes)], histograms)
         analysed = np.arange(n) % self.stride == 0
         motion = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-        motion[analysed] = np.asarray(self._motion_params, dtype=np.float64).reshape(-1, 4)
+        motion[analysed] = records.motion.array()
         confidence = np.zeros(n)
-        confidence[analysed] = self._confidence
-        flags = iter(self._flags)
+        confidence[analysed] = records.confidence.array()
+        flags = iter(records.flags())
         return KeyShotResult(
             fps=self.fps,
-            t_ns=np.asarray(self._t_ns, dtype=np.int64),
+            t_ns=records.t_ns.array(),
             motion=motion,
             motion_confidence=confidence,
             motion_flags=tuple(next(flags) if a else SKIPPED for a in analysed),
-            mean_similarity=self._spread(np.asarray(self._mean_similarity, dtype=np.float64)),
-            consistency=self._spread(np.asarray(segmenter.consistency, dtype=np.float64)),
+            mean_similarity=self._spread(records.mean_similarity.array()),
+            consistency=self._spread(records.consistency.array()),
             segments=tuple(self._segment(s) for s in segmenter.segments),
             keyframes=keyframes,
             loop_closures=tuple(self._closure(c) for c in scene.loop_closures),

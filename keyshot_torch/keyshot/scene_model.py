@@ -19,7 +19,9 @@ the mean over the cells of the histogram intersection (1 for equal models, 0 for
   from one revisited scene into another one seen before (A B C A B C) stays one stretch; a new scene ends it.
 
 Memory: the key models and, per frame, the similarities to the key models that exist (the ``(N, M)``
-``scene_similarity`` of :class:`~keyshot_torch.keyshot.result.KeyShotResult`).
+``scene_similarity`` of :class:`~keyshot_torch.keyshot.result.KeyShotResult`), in ``rows``: a list, or any
+sequence with ``append``, ``len`` and iteration (:class:`~keyshot_torch.keyshot.spill.SceneRows` keeps them
+in a file).
 """
 from __future__ import annotations
 
@@ -61,6 +63,7 @@ class SceneModels:
         stability: the least similarity of the model to the current frame's histograms for a key model to be
             stored (0: always).
         revisit_threshold, exclude_recent, leave_threshold, release: the revisit rule.
+        rows: where each frame's similarity row goes (default: a list).
 
     Attributes:
         key_model_frames: the frame of every key model, in order.
@@ -68,7 +71,8 @@ class SceneModels:
     """
 
     def __init__(self, alpha: float, key_after: int, key_threshold: float, revisit_threshold: float,
-                 exclude_recent: int, leave_threshold: float, release: float, stability: float = 0.0):
+                 exclude_recent: int, leave_threshold: float, release: float, stability: float = 0.0,
+                 rows=None):
         if not 0 <= alpha < 1:
             raise InputError(f"SceneModels.alpha: expected a value in [0, 1), got {alpha}")
         if key_after < 0 or exclude_recent < 0:
@@ -86,7 +90,7 @@ class SceneModels:
         self.loop_closures: list[LoopClosure] = []
         self._keys = np.zeros((0,))
         self._left = np.zeros(0, bool)
-        self._rows: list[np.ndarray] = []
+        self._rows = [] if rows is None else rows
         self._first_frame: int | None = None
         self._in_revisit = False
 

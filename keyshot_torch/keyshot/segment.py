@@ -30,7 +30,8 @@ Smoothing uses a truncated (±3σ) Gaussian renormalised at the ends of the sequ
 decision needs ``z`` up to ``peak_window`` frames ahead and the boundaries up to there, so the latency from
 a consistency value to the last decision it affects is ``peak_window + max(r_z, L + r_y)`` with ``L`` the
 boundary look-ahead (``boundary_window``, twice that with a floor) and ``r`` the smoothing radii (:attr:`StreamingSegmenter.latency`). The segmenter keeps the consistency and
-its two smoothed copies as O(N) scalars; nothing per cell.
+its two smoothed copies as O(N) scalars, nothing per cell; with ``keep_history=False`` only the values its
+decisions still look back to (a window of a few hundred frames), so its memory stays flat over a long stream.
 
 The similarity matrix (:func:`appearance_similarity_matrix`) compares key-frames with every frame by the
 mean, over the cells of a grid, of the histogram intersection of their (unwarped) grid histograms.
@@ -126,6 +127,42 @@ class _Smoother:
             self.out.append(float(np.dot(weights, self.source[lo:hi]) / weights.sum()))
 
 
+class History:
+    """A growing sequence of values indexed from 0 whose oldest values can be dropped: indices stay absolute,
+    ``len`` counts every value appended, and reading a dropped value raises ``IndexError``."""
+
+    def __init__(self):
+        self._values: list[float] = []
+        self.start = 0  # the absolute index of self._values[0]
+
+    def __len__(self) -> int:
+        return self.start + len(self._values)
+
+    def append(self, value: float) -> None:
+        self._values.append(value)
+
+    def __getitem__(self, key):
+        if isinstance(key, slice):
+            if key.step is not None:
+                raise IndexError("History: slices take no step")
+            lo = 0 if key.start is None else key.start
+            hi = len(self) if key.stop is None else min(key.stop, len(self))
+            if hi <= lo:
+                return []
+            if lo < self.start:
+                raise IndexError(f"History: values before {self.start} were dropped, asked from {lo}")
+            return self._values[lo - self.start:hi - self.start]
+        if not self.start <= key < len(self):
+            raise IndexError(f"History: index {key} outside the kept {self.start}..{len(self) - 1}")
+        return self._values[key - self.start]
+
+    def drop_before(self, index: int) -> None:
+        """Forget the values before absolute ``index``."""
+        if index > self.start:
+            del self._values[:index - self.start]
+            self.start = index
+
+
 class StreamingSegmenter:
     """Segments, key-frames and key-shots of a consistency curve, decided as it streams in.
 
@@ -134,18 +171,30 @@ class StreamingSegmenter:
     segment (``frame`` = its last frame), in frame order, each at most :attr:`latency` values after its frame.
     :meth:`finish` decides the rest at the end of the sequence.
 
+    Args:
+        params: the settings.
+        keep_history: keep every value pushed in :attr:`consistency` (and the smoothed copies); False drops the
+            values no decision looks back to any more (:class:`History`), so memory stays bounded.
+
     Attributes:
         latency: look-ahead in frames (see the module docstring).
-        consistency: every value pushed; keyframes, segments, boundaries: what was decided so far.
+        consistency: every value pushed (the recent ones without ``keep_history``: a :class:`History`, indexed
+            by frame); keyframes, segments, boundaries: what was decided so far.
     """
 
-    def __init__(self, params: SegmentParams):
+    DROP_EVERY = 256
+    """Without ``keep_history``, values are dropped in blocks of at least this many."""
+
+    def __init__(self, params: SegmentParams, keep_history: bool = True):
         self.params = params
         self.latency = params.peak_window + max(_radius(params.peak_sigma),
                                                 params.boundary_lookahead + _radius(params.boundary_sigma))
-        self.consistency: list[float] = []
+        self.keep_history = keep_history
+        self.consistency: list[float] | History = [] if keep_history else History()
         self._y = _Smoother(params.boundary_sigma, self.consistency)
         self._z = _Smoother(params.peak_sigma, self.consistency)
+        if not keep_history:
+            self._y.out, self._z.out = History(), History()
         self._rng = np.random.default_rng(params.seed)
         self._finished = False
         self.boundaries: list[int] = [0]  # segment starts
@@ -157,7 +206,7 @@ class StreamingSegmenter:
         # key-frame decisions
         self._next_d = 0
         self._segment_index = 0  # index in self.boundaries of the segment being decided
-        self._segment_keyframes: list[int] = []
+        self._segment_keyframes: list[tuple[int, float]] = []  # (frame, consistency) of its key-frames
         self._due: int | None = None
 
     @property
@@ -189,7 +238,23 @@ class StreamingSegmenter:
         while self._keyframe_decidable(self._next_d):
             events += self._decide_keyframe(self._next_d)
             self._next_d += 1
+        if not self.keep_history:
+            self._drop_history()
         return events
+
+    @property
+    def held(self) -> int:
+        """Values held in memory: the consistency and its two smoothed copies."""
+        return sum(len(h) - getattr(h, "start", 0) for h in (self.consistency, self._y.out, self._z.out))
+
+    def _drop_history(self) -> None:
+        """Drop the values before the earliest one a later decision or smoothing step reads."""
+        params = self.params
+        keep = min(self._next_m - params.boundary_window, self._next_d - params.peak_window,
+                   len(self._y.out) - self._y.radius, len(self._z.out) - self._z.radius)
+        if keep - self.consistency.start >= self.DROP_EVERY:
+            for history in (self.consistency, self._y.out, self._z.out):
+                history.drop_before(keep)
 
     def _decide_boundaries(self) -> None:
         y = self._y.out
@@ -249,13 +314,12 @@ class StreamingSegmenter:
         events = []
         if peak or (self._due is not None and d >= self._due and not rising):
             self.keyframes.append(d)
-            self._segment_keyframes.append(d)
+            self._segment_keyframes.append((d, self.consistency[d]))
             gap = self._draw_gap()
             self._due = None if gap is None else d + gap
             events.append(KeyShotEvent("keyframe", d))
         if d + 1 == end and (end < len(self.consistency) or self._finished):
-            c = self.consistency
-            keyshot = max(self._segment_keyframes, key=lambda k: (c[k], -k))
+            keyshot = max(self._segment_keyframes, key=lambda kc: (kc[1], -kc[0]))[0]
             segment = Segment(start, d, keyshot)
             self.segments.append(segment)
             events.append(KeyShotEvent("segment", d, segment=segment))

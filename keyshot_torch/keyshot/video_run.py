@@ -12,6 +12,10 @@ leaves nothing behind):
 * ``timing.json``: the pass's wall-clock ``seconds`` and ``frames_per_second``, the only file that differs
   between two identical runs (:func:`keyshot_torch.files.write_timing`).
 
+The pipeline's per-frame records (the material of its result) are appended to files in the staging folder
+(``.records/``, removed before the folder is renamed) as they are made, so memory stays flat over a long
+recording (:mod:`keyshot_torch.keyshot.spill`).
+
 Images come from the single decoding pass. The pipeline analyses a source faster than the method's 10 fps
 every ``stride``-th frame, so only those frames are converted (a video's straight to the working gray size by
 the decoder, their colour image only when one is written) and kept. Two threads run ahead of the analysis
@@ -46,6 +50,7 @@ from .plots import write_plots
 from .report import REPORT_HTML, write_report
 from .result import KeyShotResult
 from .run_io import plain, write_keyshot_run
+from .spill import RECORDS_DIR, spilled_records
 
 
 KEYSHOT_DIR = "keyshots"
@@ -225,7 +230,8 @@ def write_video_run(source, pipeline, out_dir: str | Path, *, input_path: str | 
     out_dir = Path(out_dir)
     prepare_out(out_dir, overwrite)
     with staged_directory(out_dir) as tmp:
-        result, collector, seconds = run_pass(source, pipeline, tmp, progress, prepare)
+        with spilled_records(pipeline, tmp / RECORDS_DIR):
+            result, collector, seconds = run_pass(source, pipeline, tmp, progress, prepare)
         keyshot_images, thumbnails, stored_as = _finish_images(result, collector)
         source_summary = source.summary()
         write_keyshot_run(result, tmp, input_path=input_path, source=source_summary, keyshot_images=keyshot_images)

@@ -161,6 +161,26 @@ def test_similarity_matrix_is_mean_cell_intersection():
         appearance_similarity_matrix(histograms[:1], histograms[:, :2])
 
 
+def test_similarity_matrix_temporary_is_bounded_and_the_values_do_not_depend_on_it():
+    """Today's default compared 4096 frames with every key-frame at once: K x 4096 x 576 float32 temporaries
+    (9.4 MB per key-frame, 9 GB for an hour's 1000 key-frames)."""
+    import tracemalloc
+
+    rng = np.random.default_rng(1)
+    histograms = rng.uniform(size=(600, 6, 6, 16)).astype(np.float16)
+    keys = histograms[::19]  # 32 key-frames: 44 MB of temporaries when compared with all 600 frames at once
+    whole = appearance_similarity_matrix(keys, histograms, max_elements=2**40)
+    tracemalloc.start()
+    try:
+        bounded = appearance_similarity_matrix(keys, histograms, max_elements=2**18)  # 1 MB temporaries
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert np.array_equal(bounded, whole) and bounded.dtype == np.float32
+    assert peak < 8 * 2**20
+    assert np.array_equal(appearance_similarity_matrix(keys, histograms, max_elements=576 * 3), whole)  # 3 keys
+
+
 @pytest.mark.parametrize("floor", [None, 0.05])
 def test_a_segmenter_without_history_decides_exactly_the_same_in_bounded_memory(floor):
     """A long curve of dwells and dips (flat floors too), seeded intermediate key-frames: the segmenter that drops

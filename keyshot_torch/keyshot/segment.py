@@ -340,13 +340,16 @@ def segment_consistency(consistency: np.ndarray, params: SegmentParams) -> tuple
 
 
 def appearance_similarity_matrix(key_histograms: np.ndarray, histograms: np.ndarray,
-                                 chunk: int = 4096) -> np.ndarray:
+                                 chunk: int = 4096, max_elements: int = 2**24) -> np.ndarray:
     """Mean over grid cells of the histogram intersection between every key-frame and every frame.
 
     Args:
         key_histograms: the key-frames' grid histograms (each cell normalised to sum 1).
         histograms: every frame's grid histograms, same grid and bins.
-        chunk: frames compared at once (bounds the temporary memory).
+        chunk: frames compared at once, at most.
+        max_elements: bound of the temporary (key-frames x frames x cells x bins float32, 64 MB by default): with
+            many key-frames fewer frames, or fewer key-frames, are compared at once. The values do not depend
+            on it.
 
     Shape:
         key_histograms ``(K, rows, columns, bins)``, histograms ``(N, rows, columns, bins)`` -> ``(K, N)``
@@ -360,7 +363,10 @@ def appearance_similarity_matrix(key_histograms: np.ndarray, histograms: np.ndar
     cells, bins = histograms.shape[1] * histograms.shape[2], histograms.shape[3]
     keys = key_histograms.reshape(len(key_histograms), 1, cells, bins)
     out = np.empty((len(key_histograms), len(histograms)), np.float32)
-    for lo in range(0, len(histograms), chunk):
-        block = histograms[lo:lo + chunk].astype(np.float32).reshape(1, -1, cells, bins)
-        out[:, lo:lo + block.shape[1]] = np.minimum(keys, block).sum(-1).mean(-1)
+    key_block = max(1, min(len(keys), max_elements // (cells * bins)))
+    frame_block = max(1, min(chunk, max_elements // (key_block * cells * bins)))
+    for lo in range(0, len(histograms), frame_block):
+        block = histograms[lo:lo + frame_block].astype(np.float32).reshape(1, -1, cells, bins)
+        for k in range(0, len(keys), key_block):
+            out[k:k + key_block, lo:lo + block.shape[1]] = np.minimum(keys[k:k + key_block], block).sum(-1).mean(-1)
     return out

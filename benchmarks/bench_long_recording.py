@@ -14,6 +14,10 @@ the same size at any working size. The code measured is whichever ``keyshot_torc
 script measures a checkout before and after a change:
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_long_recording.py [--frames 36000] [--working-size 256 192]
+
+Code from before the similarity matrix's temporaries were bounded would need K x 4096 x 576 x 4 bytes at the end
+(about 9 GB for an hour's key-frames): there the script computes the matrix in bounded blocks instead (the same
+values; it says so), so that it can run on a shared machine.
 """
 from __future__ import annotations
 
@@ -74,6 +78,31 @@ class CheapSource:
         return {"format": "synthetic", "frames": self.count, "fps": self.fps, "resolution": [160, 120]}
 
 
+def bound_old_similarity_matrix() -> bool:
+    """Replace the pipeline's similarity matrix by a bounded-memory one when it has no ``max_elements``."""
+    import inspect
+
+    try:
+        from keyshot_torch.keyshot import pipeline, segment
+    except ImportError:  # the layout before the key-shot method had its own package
+        from keyshot_torch.appearance import pipeline, segment
+
+    if "max_elements" in inspect.signature(segment.appearance_similarity_matrix).parameters:
+        return False
+
+    def bounded(key_histograms, histograms, chunk: int = 4096):
+        keys = np.asarray(key_histograms, np.float32).reshape(len(key_histograms), 1, -1, histograms.shape[-1])
+        out = np.empty((len(keys), len(histograms)), np.float32)
+        for lo in range(0, len(histograms), 16):
+            block = histograms[lo:lo + 16].astype(np.float32).reshape(1, -1, *keys.shape[2:])
+            for k in range(0, len(keys), 256):
+                out[k:k + 256, lo:lo + block.shape[1]] = np.minimum(keys[k:k + 256], block).sum(-1).mean(-1)
+        return out
+
+    pipeline.appearance_similarity_matrix = bounded
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=36000)
@@ -83,10 +112,17 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import keyshot_torch
-    from keyshot_torch.appearance.keyshot_config import KeyShotConfig
-    from keyshot_torch.commands.video import keyshot_pipeline_for, write_video_run
     from keyshot_torch.config import from_dict
+    try:
+        from keyshot_torch.keyshot.config import KeyShotConfig
+        from keyshot_torch.keyshot.video_run import keyshot_pipeline_for, write_video_run
+    except ImportError:  # the layout before the key-shot method had its own package
+        from keyshot_torch.appearance.keyshot_config import KeyShotConfig
+        from keyshot_torch.commands.video import keyshot_pipeline_for, write_video_run
 
+    if bound_old_similarity_matrix():
+        print("this code's similarity matrix compares 4096 frames with every key-frame at once: computed in "
+              "bounded blocks here instead (the same values)")
     config = from_dict(KeyShotConfig, {"appearance": {"working_size": list(args.working_size)}})
     source = CheapSource(args.frames)
     pipeline, prepare = keyshot_pipeline_for(source, config)

@@ -2,9 +2,10 @@
 
 (a) ``KeyShotPipeline`` fed ``--frames`` synthetic 512x384 frames (a large random texture panned, zoomed and
     cut to a new texture every 300 frames, so segments open and close): resident memory (RSS) every
-    ``--every`` frames, and its growth per 1000 frames after frame 600 (a least-squares slope). The result keeps
-    per-frame records by design (motion, consistency, 6x6 scene histograms: about 1.4 KB a frame measured with
-    ``tracemalloc``); the rest of the slope is the allocator's.
+    ``--every`` frames, and its growth per 1000 frames after frame 600 (a least-squares slope), with its
+    per-frame records in memory (the default: motion, consistency, 6x6 scene histograms, about 1.4 KB a frame
+    measured with ``tracemalloc``) and spilled to files (``spill_to``, as ``keyshot video`` runs it). The
+    whole ``keyshot video`` run over an hour of frames: ``bench_long_recording.py``.
 (b) ``VoxelMap`` with a point budget fed ``--keyframes`` dense views of a long textured wall (the camera moving
     along it): the point count and RSS per key-frame, with and without the budget.
 
@@ -50,17 +51,23 @@ def synthetic_frames(n: int, seed: int = 0):
         yield Frame(k, k * 100_000_000, cv2.resize(crop, (512, 384), interpolation=cv2.INTER_AREA))
 
 
-def bench_pipeline(frames: int, every: int) -> None:
+def bench_pipeline(frames: int, every: int, spill: bool) -> None:
+    import tempfile
+
     from keyshot_torch.keyshot.pipeline import KeyShotPipeline
 
     pipeline = KeyShotPipeline(fps=10.0)
     rows = []
-    for frame in synthetic_frames(frames):
-        pipeline.process(frame)
-        if (frame.index + 1) % every == 0:
-            rows.append((frame.index + 1, rss_mb()))
-    pipeline.finish()
-    print("(a) KeyShotPipeline, 512x384 at 10 fps")
+    with tempfile.TemporaryDirectory() as folder:
+        if spill:
+            pipeline.spill_to(folder)
+        for frame in synthetic_frames(frames):
+            pipeline.process(frame)
+            if (frame.index + 1) % every == 0:
+                rows.append((frame.index + 1, rss_mb()))
+        pipeline.finish()
+        pipeline.close()
+    print(f"(a) KeyShotPipeline, 512x384 at 10 fps, records {'spilled to files' if spill else 'in memory'}")
     print("frames  RSS MB")
     for n, mb in rows:
         print(f"{n:6d}  {mb:7.1f}")
@@ -110,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--every", type=int, default=300)
     parser.add_argument("--keyframes", type=int, default=120)
     args = parser.parse_args(argv)
-    bench_pipeline(args.frames, args.every)
+    bench_pipeline(args.frames, args.every, spill=False)
+    bench_pipeline(args.frames, args.every, spill=True)
     bench_voxels(args.keyframes)
     return 0
 

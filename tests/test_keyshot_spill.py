@@ -100,7 +100,7 @@ def test_a_faster_source_spilled_gives_the_same_result(tmp_path):
     assert_same_result(memory.result(), spilled.result())
 
 
-def test_columns_and_scene_rows_read_back_bit_for_bit(tmp_path):
+def test_columns_and_scene_rows_read_back_bit_for_bit(tmp_path, monkeypatch):
     rng = np.random.default_rng(3)
     values = rng.standard_normal((3 * BLOCK + 5, 4))
     rows = [rng.random(k // 100).astype(np.float32) for k in range(2 * BLOCK + 7)]
@@ -115,16 +115,13 @@ def test_columns_and_scene_rows_read_back_bit_for_bit(tmp_path):
     for row in rows:
         memory_rows.append(row)
         spilled_rows.append(row)
-    SceneRows.CHUNK = 100  # read back over several chunks
-    try:
-        for column in (memory, spilled):
-            assert np.array_equal(column.array(), values) and len(column) == len(values)
-        for sequence in (memory_rows, spilled_rows):
-            back = list(sequence)
-            assert len(sequence) == len(back) == len(rows)
-            assert all(a.dtype == np.float32 and np.array_equal(a, b) for a, b in zip(back, rows))
-    finally:
-        SceneRows.CHUNK = 4096
+    monkeypatch.setattr(SceneRows, "CHUNK", 100)  # read back over several chunks
+    for column in (memory, spilled):
+        assert np.array_equal(column.array(), values) and len(column) == len(values)
+    for sequence in (memory_rows, spilled_rows):
+        back = list(sequence)
+        assert len(sequence) == len(back) == len(rows)
+        assert all(a.dtype == np.float32 and np.array_equal(a, b) for a, b in zip(back, rows))
     spilled.close()
     assert np.array_equal(spilled.array(), values)  # readable after closing
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from keyshot_torch.errors import FormatError, InputError, ShapeError
-from keyshot_torch.policy.features import FEATURE_NAMES, POLICY_VERSION, PolicyFeatureExtractor
+from keyshot_torch.geometry import balance_distance, cell_counts, grid_cells
+from keyshot_torch.policy.features import FEATURE_NAMES, POLICY_VERSION, PolicyFeatureExtractor, affine_residuals
 from keyshot_torch.policy.model import KeyframePolicyNet, StreamingPolicy
 from keyshot_torch.policy.runtime import (INPUT_NAMES, META_CONFIG_HASH, META_FEATURE_NAMES, META_MEAN,
                                           META_STATE_SIZE, META_STD, META_VERSION, OUTPUT_NAMES, OnnxPolicy,
@@ -102,6 +103,19 @@ def test_depth_dependent_motion_is_parallax_and_its_balance():
     symmetric = key_then(obs(0, uv), obs(1, moved))
     assert symmetric["balance_distance"] == pytest.approx(0.0, abs=1e-6)
     assert corner["balance_distance"] > 0.3  # the parallax-weighted centre of gravity leans to the corner
+
+
+def test_balance_is_the_selectors_measure_and_zero_without_parallax():
+    uv = grid_points()
+    moved = uv.copy()
+    moved[(uv[:, 0] > 2 * SIZE[0] / 3) & (uv[:, 1] < SIZE[1] / 3)] += [12.0, 0.0]
+    f = key_then(obs(0, uv), obs(1, moved))
+    parallax = affine_residuals(uv / DIAGONAL, moved / DIAGONAL)[0]
+    expected = balance_distance(cell_counts(grid_cells(moved, SIZE), parallax))  # the geometric selector's
+    assert f["balance_distance"] == pytest.approx(expected, abs=1e-6) and expected > 0.3  # features are float32
+    # too few points for the affine map and no motion: no parallax, an empty grid (NaN for the selector), 0 here
+    still = key_then(obs(0, uv[:3]), obs(1, uv[:3]))
+    assert still["balance_distance"] == 0.0 and np.isnan(balance_distance(np.zeros((3, 3))))
 
 
 def test_lost_and_new_points():
@@ -320,6 +334,22 @@ def test_onnx_policy_runs_a_graph_with_valid_metadata(home):
     single, state = policy.step(x[0])
     assert single == pytest.approx(1 / (1 + math.exp(-0.5)), abs=1e-6) and state.shape == (4,)
     assert policy.config_hash == "abc" and policy.state_size == 4
+
+
+def test_both_runtimes_share_the_contract_state_and_step(home):
+    tiny_onnx(home / "ok.onnx", good_metadata())
+    runtimes = (OnnxPolicy(home / "ok.onnx"), TorchPolicy(StreamingPolicy(KeyframePolicyNet(hidden_size=4),
+                                                                          torch.zeros(F), torch.ones(F))))
+    x = np.full((3, F), 0.25, dtype=np.float32)
+    for policy in runtimes:
+        assert policy.feature_names == FEATURE_NAMES and policy.state_size == 4
+        assert policy.initial_state().shape == (4,) and policy.initial_state(3).shape == (3, 4)
+        assert not policy.initial_state(3).any() and policy.initial_state().dtype == np.float32
+        p_none, h_none = policy.step(x)
+        p_zero, h_zero = policy.step(x, policy.initial_state(3))
+        assert np.array_equal(p_none, p_zero) and np.array_equal(h_none, h_zero)
+        with pytest.raises(ShapeError, match="state must be"):
+            policy.step(x, np.zeros((2, 4)))
 
 
 @pytest.mark.parametrize("changes, error, message", [

@@ -73,4 +73,4 @@ def test_keyshot_odometry_twice_gives_identical_results_files(world, tmp_path):
     metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
     assert metrics["frames"] == 50 and "time_per_frame_ms" not in metrics
     timing = json.loads((tmp_path / "a" / TIMING_JSON).read_text())
-    assert set(timing["time_per_frame_ms"]) == {"front_end", "selector", "back_end"}
+    assert set(timing["time_per_frame_ms"]) == {"front_end", "tracking", "selector", "local_mapping"}

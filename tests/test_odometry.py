@@ -195,7 +195,9 @@ def test_real_static_euroc_stays_still(tmp_path, mode):
     assert _max_drift_m(trajectory) < 0.01
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["groundtruth"] and metrics["ate"]["count"] > 80 and metrics["ate"]["alignment"] == "se3"
-    assert set(metrics["time_per_frame_ms"]) == {"front_end", "tracking", "selector", "local_mapping"}
+    assert "time_per_frame_ms" not in metrics
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    assert set(timing["time_per_frame_ms"]) == {"front_end", "tracking", "selector", "local_mapping"}
     assert metrics["ate_sim3"]["alignment"] == "sim3" and metrics["ate_sim3"]["rmse"] <= metrics["ate"]["rmse"] + 1e-9
     assert metrics["map"]["keyframes_inserted"] == 10 and metrics["map"]["keyframes_alive"] == 10
     assert metrics["map"]["keyframes_culled"] == 0 and metrics["map"]["map_points"] > 0

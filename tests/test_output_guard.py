@@ -249,4 +249,4 @@ def test_a_truncated_video_says_how_many_frames_it_read(capsys, tmp_path):
     run_file = json.loads((out / "keyshots.json").read_text())
     assert run_file["truncated"] is True and run_file["frames_declared"] == 280
     assert 0 < run_file["frames_read"] == run_file["frames"] < 280
-    assert f"of the 280 frames" in err and f"read {run_file['frames_read']} " in warnings[0]
+    assert "of the 280 frames" in err and f"read {run_file['frames_read']} " in warnings[0]

@@ -114,6 +114,33 @@ class KeyframeData:
     imu: ImuSamples = field(default_factory=ImuSamples.empty)  # samples since the previous key-frame
 
 
+class StereoFactors:
+    """The stereo reprojection factors of the bundle adjustments (window and covisibility).
+
+    ``GenericStereoFactor3D`` on ``(u_left, u_right, v)`` between a body pose ``X`` and a world landmark
+    ``L``, with ``body_P_sensor = T_body_rect`` and a Huber kernel at ``huber_k`` sigmas of ``pixel_sigma``.
+    """
+
+    def __init__(self, camera: Camera, baseline_m: float, T_body_rect: np.ndarray, config: OdometryConfig):
+        self.calibration = gtsam.Cal3_S2Stereo(camera.fx, camera.fy, 0.0, camera.cx, camera.cy, baseline_m)
+        self.fx, self.fy, self.cx, self.cy, self.baseline_m = camera.fx, camera.fy, camera.cx, camera.cy, baseline_m
+        self.T_body_rect = np.asarray(T_body_rect, float)
+        self.body_P_rect = gtsam.Pose3(self.T_body_rect)
+        base = gtsam.noiseModel.Isotropic.Sigma(3, config.pixel_sigma)
+        self.noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(config.huber_k), base)
+
+    def factor(self, pose_key: int, landmark_key: int, u: float, u_right: float, v: float):
+        return gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u, u_right, v), self.noise, pose_key, landmark_key,
+                                           self.calibration, self.body_P_rect)
+
+    def triangulate(self, T_world_body: np.ndarray, u: float, u_right: float, v: float) -> np.ndarray:
+        """The world point of a stereo observation from a body pose. Shape: ``(4, 4)`` -> ``(3,)``."""
+        z = self.fx * self.baseline_m / (u - u_right)
+        p_rect = np.array([(u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z])
+        T = T_world_body @ self.T_body_rect
+        return T[:3, :3] @ p_rect + T[:3, 3]
+
+
 class ClosedFormBackEnd:
     """Keeps the chained closed-form poses as they are."""
 
@@ -133,13 +160,8 @@ class LocalBundleAdjustment:
     def __init__(self, camera: Camera, baseline_m: float, T_body_rect: np.ndarray, config: OdometryConfig,
                  imu: ImuModel | None = None):
         self.config = config
-        self.calibration = gtsam.Cal3_S2Stereo(camera.fx, camera.fy, 0.0, camera.cx, camera.cy, baseline_m)
-        self.fx, self.fy, self.cx, self.cy, self.baseline_m = camera.fx, camera.fy, camera.cx, camera.cy, baseline_m
-        self.T_body_rect = np.asarray(T_body_rect, float)
-        self.body_P_rect = gtsam.Pose3(self.T_body_rect)
-        base = gtsam.noiseModel.Isotropic.Sigma(3, config.pixel_sigma)
-        self.pixel_noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(config.huber_k),
-                                                          base)
+        self.factors = StereoFactors(camera, baseline_m, T_body_rect, config)
+        self.fx, self.baseline_m = camera.fx, baseline_m
         self.imu = imu
         self.imu_params = imu.params(config.imu_noise_scale) if imu is not None else None
         self.keyframes: list[KeyframeData] = []
@@ -228,10 +250,7 @@ class LocalBundleAdjustment:
 
     def _triangulate(self, index: int, u: float, u_right: float, v: float) -> np.ndarray:
         kf = next(k for k in self.keyframes if k.index == index)
-        z = self.fx * self.baseline_m / (u - u_right)
-        p_rect = np.array([(u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z])
-        T = kf.T_world_body @ self.T_body_rect
-        return T[:3, :3] @ p_rect + T[:3, 3]
+        return self.factors.triangulate(kf.T_world_body, u, u_right, v)
 
     def _anchor_pose_noise(self, kf: KeyframeData):
         cfg = self.config
@@ -259,8 +278,7 @@ class LocalBundleAdjustment:
             position = self.landmarks.get(pid)
             values.insert(L(pid), position if position is not None else self._triangulate(*obs[0]))
             for index, u, u_right, v in obs:
-                graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u, u_right, v), self.pixel_noise,
-                                                      X(index), L(pid), self.calibration, self.body_P_rect))
+                graph.add(self.factors.factor(X(index), L(pid), u, u_right, v))
         if self.imu is not None:
             self._add_inertial(graph, values)
         params = gtsam.LevenbergMarquardtParams()

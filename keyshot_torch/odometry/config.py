@@ -44,6 +44,14 @@ class OdometryConfig:
     "motion" (the key-frame to key-frame motion below) or "tracked" (its tracked pose). ``cull_map_points``
     runs ORB-SLAM3's recent map-point culling after each key-frame (found ratio below
     ``min_found_ratio``, or at most ``max_cull_observations`` observations two key-frames after creation).
+    With local-map tracking in stereo mode and ``back_end="local-ba"``, ``local_ba`` chooses the bundle
+    adjustment: "covisibility" (:mod:`.covisibility_ba`, ORB-SLAM3's ``LocalBundleAdjustment``: the new
+    key-frame and its ``covisibility_ba_keyframes`` best covisible key-frames with their map points, the other
+    key-frames seeing those points held fixed) or "window" (the last ``window_keyframes`` key-frames below).
+    ``cull_keyframes`` (local-map tracking, stereo mode only) runs ORB-SLAM3's ``KeyFrameCulling`` after each
+    key-frame (:mod:`.keyframe_culling`): a covisible key-frame of the new one, not the first, is removed when at
+    least ``cull_redundant_ratio`` of its close map points (depth at most ``cull_close_baselines`` baselines)
+    are seen by at least ``cull_min_observers`` other key-frames.
 
     Key-frame to key-frame motion: the points seen with depth in both key-frames (at least
     ``min_keyframe_matches``), filtered by an essential-matrix RANSAC (``essential_threshold_px``), then a
@@ -88,6 +96,12 @@ class OdometryConfig:
     cull_map_points: bool = True
     min_found_ratio: float = 0.25
     max_cull_observations: int = 3
+    local_ba: Literal["window", "covisibility"] = "covisibility"
+    covisibility_ba_keyframes: int = 20
+    cull_keyframes: bool = True
+    cull_redundant_ratio: float = 0.9
+    cull_min_observers: int = 3
+    cull_close_baselines: float = 35.0
     min_keyframe_matches: int = 20
     min_keyframe_inliers: int = 12
     essential_threshold_px: float = 1.0
@@ -121,6 +135,8 @@ class OdometryConfig:
                              f"got {self.tracking!r}")
         if self.keyframe_pose not in ("motion", "tracked"):
             raise InputError(f"OdometryConfig.keyframe_pose: expected motion or tracked, got {self.keyframe_pose!r}")
+        if self.local_ba not in ("window", "covisibility"):
+            raise InputError(f"OdometryConfig.local_ba: expected window or covisibility, got {self.local_ba!r}")
         if self.mode == "stereo-inertial" and self.back_end != "local-ba":
             raise InputError("OdometryConfig: mode 'stereo-inertial' needs back_end 'local-ba' (the IMU factors "
                              "live in the bundle adjustment)")
@@ -136,6 +152,10 @@ class OdometryConfig:
                   ("refine_rounds", self.refine_rounds >= 1), ("refine_iterations", self.refine_iterations >= 1),
                   ("min_found_ratio", 0 <= self.min_found_ratio <= 1),
                   ("max_cull_observations", self.max_cull_observations >= 0),
+                  ("covisibility_ba_keyframes", self.covisibility_ba_keyframes >= 1),
+                  ("cull_redundant_ratio", 0 < self.cull_redundant_ratio <= 1),
+                  ("cull_min_observers", self.cull_min_observers >= 1),
+                  ("cull_close_baselines", self.cull_close_baselines > 0),
                   ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),

@@ -56,6 +56,8 @@ from ..types import Decision, FrameObservation, ImuSamples, MapCounts, StereoFra
 from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdjustment,
                       gravity_aligned_rotation)
 from .config import OdometryConfig
+from .covisibility_ba import CovisibilityBundleAdjustment
+from .keyframe_culling import CulledKeyframe, cull_keyframes
 from .local_tracking import LocalMapTrack, track_local_map
 from .map import KeyframeMap
 from .motion import essential_inliers, pnp_pose, rigid_motion_ransac
@@ -174,14 +176,18 @@ class StereoOdometry:
         self.T_rect_body = _inverse(self.T_body_rect)
         self.imu_model = imu if config.inertial else None
         self.gravity_samples = gravity_samples
-        if config.back_end == "local-ba":
+        self.map = KeyframeMap(self.camera, self.baseline_m, config.min_depth_m, config.max_depth_m,
+                               config.min_covisible, config.distance_range_ratio)
+        on_map = config.tracking == "local-map" and not config.inertial  # the local-mapping path (stereo)
+        if config.back_end == "local-ba" and on_map and config.local_ba == "covisibility":
+            self.back_end = CovisibilityBundleAdjustment(self.map, self.T_body_rect, config)
+        elif config.back_end == "local-ba":
             self.back_end = LocalBundleAdjustment(self.camera, self.baseline_m, self.T_body_rect, config,
                                                   self.imu_model)
         else:
             self.back_end = ClosedFormBackEnd()
+        self.culls_keyframes = on_map and config.cull_keyframes
         self.rng = np.random.default_rng(config.seed)
-        self.map = KeyframeMap(self.camera, self.baseline_m, config.min_depth_m, config.max_depth_m,
-                               config.min_covisible, config.distance_range_ratio)
         self.selector.reset()
         self._t_ns: list[int] = []
         self._finished = False
@@ -447,6 +453,24 @@ class StereoOdometry:
         self.map.set_positions(getattr(self.back_end, "landmarks", {}))
         self._anchor = record
         self._imu = self._imu.between(record.t_ns, np.iinfo(np.int64).max)
+        if self.culls_keyframes:
+            self._cull_keyframes(record.index)
+
+    def _cull_keyframes(self, current: int) -> list[CulledKeyframe]:
+        """``KeyFrameCulling`` (:mod:`.keyframe_culling`) around the new key-frame; the frames anchored on a
+        culled key-frame are re-anchored on its neighbour with their world poses unchanged."""
+        cfg = self.config
+        first = min(self._keyframe_pose)
+        culled = cull_keyframes(self.map, current, {first, current}, cfg.cull_redundant_ratio,
+                                cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m)
+        for item in culled:
+            T_neighbour_culled = _inverse(self._keyframe_pose[item.neighbour]) @ self._keyframe_pose[item.index]
+            for row, anchor in enumerate(self._anchor_of):
+                if anchor == item.index:
+                    self._anchor_of[row] = item.neighbour
+                    self._relative[row] = T_neighbour_culled @ self._relative[row]
+            del self._keyframe_pose[item.index]
+        return culled
 
 
 def _concatenate(a: ImuSamples, b: ImuSamples) -> ImuSamples:

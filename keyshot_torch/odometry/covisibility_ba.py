@@ -4,7 +4,7 @@ On a new key-frame K (stereo mode, local-map tracking, ``local_ba="covisibility"
 
 * **Local key-frames**: K and its ``covisibility_ba_keyframes`` best covisible key-frames
   (:meth:`~.map.KeyframeMap.best_covisible`); their poses are optimised, except the map's first key-frame,
-  which is held fixed as ORB-SLAM3 does (``mnId == 0``).
+  (the lowest index; culling never removes it), which is held fixed as ORB-SLAM3 does (``mnId == 0``).
 * **Local map points**: every map point of the local key-frames with a stereo observation in one of them.
 * **Fixed key-frames**: the other key-frames observing those points; they are in the graph with their stereo
   observations but held by a tight prior (``anchor_sigma_rad``, ``anchor_sigma_m``) at their current pose.
@@ -43,15 +43,12 @@ class CovisibilityBundleAdjustment:
         self.T_body_rect = np.asarray(T_body_rect, float)
         self.T_rect_body = np.linalg.inv(self.T_body_rect)
         self.landmarks: dict[int, np.ndarray] = {}  # the last optimisation's point positions
-        self.first_index: int | None = None
         self.optimisations = 0
         self.last_local: list[int] = []
         self.last_fixed: list[int] = []
 
     def add_keyframe(self, keyframe: KeyframeData) -> dict[int, np.ndarray]:
         """Optimise around ``keyframe`` (in the map already); returns ``{index: T_world_body}`` it changed."""
-        if self.first_index is None:
-            self.first_index = keyframe.index
         return self.optimise(keyframe.index)
 
     def _body_pose(self, index: int) -> np.ndarray:
@@ -72,9 +69,10 @@ class CovisibilityBundleAdjustment:
             if any(k in local_set for k, *_ in stereo):
                 observations[pid] = stereo
         fixed = sorted({k for obs in observations.values() for k, *_ in obs} - local_set)
-        if self.first_index in local_set and self.first_index != index:
-            local.remove(self.first_index)
-            fixed.append(self.first_index)
+        first = min(world_map.keyframes)  # the map's first key-frame is never culled
+        if first in local_set and first != index:
+            local.remove(first)
+            fixed.append(first)
         if not fixed:
             oldest = min(local)
             local.remove(oldest)

@@ -464,11 +464,14 @@ class StereoOdometry:
         culled = cull_keyframes(self.map, current, {first, current}, cfg.cull_redundant_ratio,
                                 cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m)
         for item in culled:
-            T_neighbour_culled = _inverse(self._keyframe_pose[item.neighbour]) @ self._keyframe_pose[item.index]
+            # The exact matrix inverse (not the rigid one): W = T_neighbour (T_neighbour^-1 W) to rounding, even
+            # for rotations a few 1e-12 off orthonormal, so repeated re-anchoring does not accumulate error.
+            T_neighbour_world = np.linalg.inv(self._keyframe_pose[item.neighbour])
+            T_world_culled = self._keyframe_pose[item.index]
             for row, anchor in enumerate(self._anchor_of):
                 if anchor == item.index:
                     self._anchor_of[row] = item.neighbour
-                    self._relative[row] = T_neighbour_culled @ self._relative[row]
+                    self._relative[row] = T_neighbour_world @ (T_world_culled @ self._relative[row])
             del self._keyframe_pose[item.index]
         return culled
 

@@ -9,8 +9,10 @@ from test_odometry import DT_NS, _rig
 from test_odometry_map import PAN_FRAMES, AtFrames, PanFrontEnd, _errors, _frames, _map, _pose, _stereo_view
 from keyshot_torch.geometry import so3_exp
 from keyshot_torch.odometry import OdometryConfig, StereoOdometry
+from keyshot_torch.odometry.backend import ImuModel, KeyframeData, LocalBundleAdjustment
 from keyshot_torch.odometry.covisibility_ba import CovisibilityBundleAdjustment
 from keyshot_torch.odometry.keyframe_culling import cull_keyframes, is_redundant
+from keyshot_torch.types import ImuSamples
 
 
 def _points(n: int, seed: int, near: float = 2.0, far: float = 3.0) -> np.ndarray:
@@ -114,3 +116,33 @@ def test_without_culling_the_keyframes_stay():
     result = StereoOdometry(_rig(), AtFrames(set(range(1, PAN_FRAMES))), config,
                             front_end=PanFrontEnd()).run(_frames(PAN_FRAMES))
     assert result.map_stats["keyframes_culled"] == 0 and result.map_stats["keyframes_alive"] == PAN_FRAMES
+
+
+def test_inertial_culling_needs_close_neighbours_and_merges_the_imu_samples():
+    points = _points(120, 0)
+    P, Q1, Q2 = np.arange(60), np.arange(60, 90), np.arange(90, 120)
+    views = {0: (0.0, np.r_[P, Q1, Q2]), 1: (0.01, np.r_[P, Q1]), 2: (0.015, P), 3: (0.02, np.r_[P, Q2])}
+    close = 35 * 0.1
+    # Key-frames are 50 ms apart: M's neighbours (1 and 3) are 100 ms apart.
+    assert cull_keyframes(_build(views, points), 3, {0, 3}, 0.9, 3, close, max_gap_ns=100_000_000) == []
+    culled = cull_keyframes(_build(views, points), 3, {0, 3}, 0.9, 3, close, max_gap_ns=500_000_000)
+    assert [c.index for c in culled] == [2]
+    # The newest key-frame has no later one: never culled in inertial mode, even when redundant and unprotected.
+    world_map = _build({k: (0.001 * k, np.arange(60)) for k in range(5)}, _points(60, 1))
+    assert 4 not in [c.index for c in cull_keyframes(world_map, 3, {0, 3}, 0.9, 3, close, 500_000_000)]
+    # The window keeps the merged samples: key-frame 3's IMU factor then spans 1 -> 3 with every sample.
+    noise = {"gyroscope_noise_density": 1e-4, "accelerometer_noise_density": 1e-3,
+             "gyroscope_random_walk": 1e-5, "accelerometer_random_walk": 1e-4}
+    ba = LocalBundleAdjustment(_map().camera, 0.1, np.eye(4), OdometryConfig(mode="stereo-inertial"),
+                               ImuModel(np.eye(4), noise))
+    t = 1_000_000_000 + np.arange(0, 16) * 10_000_000  # 100 Hz, 150 ms
+    samples = ImuSamples(t, np.zeros((16, 3)), np.tile([0.0, 0.0, 9.81], (16, 1)))
+    for k in range(4):
+        start = 1_000_000_000 + (k - 1) * DT_NS
+        ba.keyframes.append(KeyframeData(k, 1_000_000_000 + k * DT_NS, np.eye(4), np.zeros(0, np.int64),
+                                         np.zeros((0, 2)), np.zeros(0), imu=samples.between(start, start + DT_NS)))
+    ba.remove_keyframe(2)
+    assert [kf.index for kf in ba.keyframes] == [0, 1, 3]
+    assert ba.keyframes[2].imu.t_ns.tolist() == samples.between(1_050_000_000, 1_150_000_000).t_ns.tolist()
+    ba.remove_keyframe(7)  # not in the window: nothing changes
+    assert [kf.index for kf in ba.keyframes] == [0, 1, 3]

@@ -114,6 +114,16 @@ class KeyframeData:
     imu: ImuSamples = field(default_factory=ImuSamples.empty)  # samples since the previous key-frame
 
 
+def concatenate_imu(a: ImuSamples, b: ImuSamples) -> ImuSamples:
+    """The samples of ``a`` then those of ``b`` (``b`` later)."""
+    if len(b) == 0:
+        return a
+    if len(a) == 0:
+        return b
+    return ImuSamples(np.concatenate([a.t_ns, b.t_ns]), np.concatenate([a.gyro_rad_s, b.gyro_rad_s]),
+                      np.concatenate([a.accel_m_s2, b.accel_m_s2]))
+
+
 class StereoFactors:
     """The stereo reprojection factors of the bundle adjustments (window and covisibility).
 
@@ -146,6 +156,9 @@ class ClosedFormBackEnd:
 
     def add_keyframe(self, keyframe: KeyframeData) -> dict[int, np.ndarray]:
         return {}
+
+    def remove_keyframe(self, index: int) -> None:
+        """A culled key-frame: nothing to do for the chain."""
 
 
 class LocalBundleAdjustment:
@@ -181,6 +194,19 @@ class LocalBundleAdjustment:
         if len(self.keyframes) < 2:
             return {}
         return self._optimise()
+
+    def remove_keyframe(self, index: int) -> None:
+        """Drop a culled key-frame from the window. Its IMU samples are merged into the next window key-frame's,
+        whose ``CombinedImuFactor`` then spans from the key-frame before (ORB-SLAM3 merges the
+        preintegration, ``KeyFrameCulling``); a key-frame no longer in the window needs nothing."""
+        rows = [row for row, kf in enumerate(self.keyframes) if kf.index == index]
+        if not rows:
+            return
+        row = rows[0]
+        if row + 1 < len(self.keyframes):
+            after = self.keyframes[row + 1]
+            after.imu = concatenate_imu(self.keyframes[row].imu, after.imu)
+        del self.keyframes[row]
 
     def _initial_velocity(self, keyframe: KeyframeData) -> None:
         previous = self.keyframes[-1]

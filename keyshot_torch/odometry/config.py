@@ -48,10 +48,12 @@ class OdometryConfig:
     adjustment: "covisibility" (:mod:`.covisibility_ba`, ORB-SLAM3's ``LocalBundleAdjustment``: the new
     key-frame and its ``covisibility_ba_keyframes`` best covisible key-frames with their map points, the other
     key-frames seeing those points held fixed) or "window" (the last ``window_keyframes`` key-frames below).
-    ``cull_keyframes`` (local-map tracking, stereo mode only) runs ORB-SLAM3's ``KeyFrameCulling`` after each
-    key-frame (:mod:`.keyframe_culling`): a covisible key-frame of the new one, not the first, is removed when at
-    least ``cull_redundant_ratio`` of its close map points (depth at most ``cull_close_baselines`` baselines)
-    are seen by at least ``cull_min_observers`` other key-frames.
+    In stereo-inertial mode the window bundle adjustment stays (its IMU factors chain consecutive key-frames).
+    ``cull_keyframes`` (local-map tracking) runs ORB-SLAM3's ``KeyFrameCulling`` after each key-frame
+    (:mod:`.keyframe_culling`): a covisible key-frame of the new one, not the first, is removed when at least
+    ``cull_redundant_ratio`` of its close map points (depth at most ``cull_close_baselines`` baselines) are seen
+    by at least ``cull_min_observers`` other key-frames; in stereo-inertial mode only while its neighbours are
+    less than ``cull_inertial_gap_s`` apart, its IMU samples merged into the next key-frame's.
 
     Key-frame to key-frame motion: the points seen with depth in both key-frames (at least
     ``min_keyframe_matches``), filtered by an essential-matrix RANSAC (``essential_threshold_px``), then a
@@ -102,6 +104,7 @@ class OdometryConfig:
     cull_redundant_ratio: float = 0.9
     cull_min_observers: int = 3
     cull_close_baselines: float = 35.0
+    cull_inertial_gap_s: float = 0.5
     min_keyframe_matches: int = 20
     min_keyframe_inliers: int = 12
     essential_threshold_px: float = 1.0
@@ -156,6 +159,7 @@ class OdometryConfig:
                   ("cull_redundant_ratio", 0 < self.cull_redundant_ratio <= 1),
                   ("cull_min_observers", self.cull_min_observers >= 1),
                   ("cull_close_baselines", self.cull_close_baselines > 0),
+                  ("cull_inertial_gap_s", self.cull_inertial_gap_s > 0),
                   ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),

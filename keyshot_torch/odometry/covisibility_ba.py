@@ -51,6 +51,9 @@ class CovisibilityBundleAdjustment:
         """Optimise around ``keyframe`` (in the map already); returns ``{index: T_world_body}`` it changed."""
         return self.optimise(keyframe.index)
 
+    def remove_keyframe(self, index: int) -> None:
+        """A culled key-frame: the map has dropped it already, nothing is kept here."""
+
     def _body_pose(self, index: int) -> np.ndarray:
         return self.map.keyframes[index].T_world_rect @ self.T_rect_body
 

@@ -10,8 +10,10 @@ map (:meth:`~.map.KeyframeMap.erase_keyframe`: its observations and covisibility
 candidates are judged on the map without it.
 
 Its **neighbour** (the key-frame it shared most points with, else the nearest older one still alive) is where
-the caller re-anchors the frames that were expressed relative to it. Not done: the inertial rule (cull only
-while the neighbours are less than 0.5 s apart, and merge the IMU preintegration), so culling is stereo only.
+the caller re-anchors the frames that were expressed relative to it. Stereo-inertial (``max_gap_ns``): only a
+key-frame with a later one, whose two neighbours are less than ``cull_inertial_gap_s`` (0.5 s) apart, is
+culled (ORB-SLAM3 before its IMU initialisation; it allows 3 s after), and the caller merges its IMU samples
+into the next key-frame's (:meth:`~.backend.LocalBundleAdjustment.remove_keyframe`).
 """
 from __future__ import annotations
 
@@ -58,9 +60,22 @@ def _neighbour(world_map: KeyframeMap, index: int) -> int | None:
     return max(older) if older else (min(newer) if newer else None)
 
 
+def _gap_ns(world_map: KeyframeMap, index: int) -> int | None:
+    """Time between the key-frames before and after ``index`` in the map, None when it has no later one."""
+    before = [k for k in world_map.keyframes if k < index]
+    after = [k for k in world_map.keyframes if k > index]
+    if not after:
+        return None
+    start = world_map.keyframes[max(before)].t_ns if before else world_map.keyframes[index].t_ns
+    return world_map.keyframes[min(after)].t_ns - start
+
+
 def cull_keyframes(world_map: KeyframeMap, current: int, protected: set, ratio: float, min_observers: int,
-                   close_depth_m: float) -> list[CulledKeyframe]:
+                   close_depth_m: float, max_gap_ns: int | None = None) -> list[CulledKeyframe]:
     """Cull the redundant covisible key-frames of ``current`` (never ``current`` nor ``protected`` ones).
+
+    ``max_gap_ns`` (stereo-inertial): a key-frame is only culled when it has a later key-frame and the time
+    between its two neighbours is below it, so that no IMU factor spans too long.
 
     Returns the culled key-frames in culling order.
     """
@@ -70,6 +85,10 @@ def cull_keyframes(world_map: KeyframeMap, current: int, protected: set, ratio: 
     for index in candidates:
         if index == current or index in protected or index not in world_map.keyframes:
             continue
+        if max_gap_ns is not None:
+            gap = _gap_ns(world_map, index)
+            if gap is None or gap >= max_gap_ns:
+                continue
         if not is_redundant(world_map, index, ratio, min_observers, close_depth_m):
             continue
         neighbour = _neighbour(world_map, index)

@@ -53,7 +53,7 @@ from ..selectors.base import Selector
 from ..stream import drive
 from ..tracking.frontend import FrontEndConfig, StereoFrontEnd
 from ..types import Decision, FrameObservation, ImuSamples, MapCounts, StereoFrame, StereoRig, Trajectory
-from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdjustment,
+from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdjustment, concatenate_imu,
                       gravity_aligned_rotation)
 from .config import OdometryConfig
 from .covisibility_ba import CovisibilityBundleAdjustment
@@ -178,8 +178,8 @@ class StereoOdometry:
         self.gravity_samples = gravity_samples
         self.map = KeyframeMap(self.camera, self.baseline_m, config.min_depth_m, config.max_depth_m,
                                config.min_covisible, config.distance_range_ratio)
-        on_map = config.tracking == "local-map" and not config.inertial  # the local-mapping path (stereo)
-        if config.back_end == "local-ba" and on_map and config.local_ba == "covisibility":
+        on_map = config.tracking == "local-map"  # the local-mapping path
+        if config.back_end == "local-ba" and on_map and not config.inertial and config.local_ba == "covisibility":
             self.back_end = CovisibilityBundleAdjustment(self.map, self.T_body_rect, config)
         elif config.back_end == "local-ba":
             self.back_end = LocalBundleAdjustment(self.camera, self.baseline_m, self.T_body_rect, config,
@@ -216,7 +216,7 @@ class StereoOdometry:
         if not first and frame.t_ns <= self._t_ns[-1]:
             raise InputError(f"odometry frame {frame.index}: time {frame.t_ns} ns does not follow the previous "
                              f"frame's {self._t_ns[-1]} ns")
-        self._imu = _concatenate(self._imu, frame.imu)
+        self._imu = concatenate_imu(self._imu, frame.imu)
         predicted = self._initial_pose(frame) if first else self._predict(frame.t_ns)
         self.seconds["tracking"] += time.perf_counter() - started
 
@@ -461,9 +461,11 @@ class StereoOdometry:
         culled key-frame are re-anchored on its neighbour with their world poses unchanged."""
         cfg = self.config
         first = min(self._keyframe_pose)
+        max_gap_ns = int(cfg.cull_inertial_gap_s * 1e9) if cfg.inertial else None
         culled = cull_keyframes(self.map, current, {first, current}, cfg.cull_redundant_ratio,
-                                cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m)
+                                cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m, max_gap_ns)
         for item in culled:
+            self.back_end.remove_keyframe(item.index)
             # The exact matrix inverse (not the rigid one): W = T_neighbour (T_neighbour^-1 W) to rounding, even
             # for rotations a few 1e-12 off orthonormal, so repeated re-anchoring does not accumulate error.
             T_neighbour_world = np.linalg.inv(self._keyframe_pose[item.neighbour])
@@ -474,15 +476,6 @@ class StereoOdometry:
                     self._relative[row] = T_neighbour_world @ (T_world_culled @ self._relative[row])
             del self._keyframe_pose[item.index]
         return culled
-
-
-def _concatenate(a: ImuSamples, b: ImuSamples) -> ImuSamples:
-    if len(b) == 0:
-        return a
-    if len(a) == 0:
-        return b
-    return ImuSamples(np.concatenate([a.t_ns, b.t_ns]), np.concatenate([a.gyro_rad_s, b.gyro_rad_s]),
-                      np.concatenate([a.accel_m_s2, b.accel_m_s2]))
 
 
 def _ignore(item, outputs) -> None:

@@ -96,6 +96,8 @@ def test_bad_config_names_the_entry(stereo_handheld, tmp_path):
         ablation_config_from_dict({**good, "selectors": [{"name": "interval", "params": {"every_framez": 3}}]})
     with pytest.raises(InputError, match="unknown key.*seedz"):
         ablation_config_from_dict({**good, "seedz": [0]})
+    with pytest.raises(InputError, match=r"seeds\[1\]: expected a seed \(integer\) in 0\.\.4294967295, got -1"):
+        ablation_config_from_dict({**good, "seeds": [0, -1]})
     with pytest.raises(InputError, match="variant name.*interval.*repeated"):
         ablation_config_from_dict({**good, "selectors": ["interval", "interval"]})
     mono = PROJECT_ROOT / "configs" / "synth" / "handheld.yaml"

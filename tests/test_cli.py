@@ -110,6 +110,42 @@ def test_synth_bad_frame_count(capsys, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_synth_negative_seed_is_one_line(capsys, tmp_path):
+    code, _, err = run(capsys, "synth", tmp_path / "out", "--seed", "-1", "--frames", "2", "--quiet")
+    assert_one_line_error(code, err, "seed", "expected a seed (integer) in 0..4294967295, got -1")
+    assert not (tmp_path / "out").exists()
+
+
+def tiny_image_folder(path, n=3):
+    import cv2
+    import numpy as np
+
+    path.mkdir()
+    for i in range(n):
+        cv2.imwrite(str(path / f"{i:03d}.png"), np.full((24, 32, 3), 40 * i, np.uint8))
+    return path
+
+
+@pytest.mark.parametrize("text, fragments", [
+    ("delta_s: .inf\n", ("k.yaml.delta_s", "expected a finite number, got inf")),
+    ("boundary_window_s: .nan\n", ("k.yaml.boundary_window_s", "expected a finite number, got nan")),
+    ("seed: -1\n", ("k.yaml.seed", "expected a seed")),
+])
+def test_video_config_with_nonsense_numbers_is_one_line(capsys, tmp_path, text, fragments):
+    (tmp_path / "k.yaml").write_text(text)
+    code, _, err = run(capsys, "video", tiny_image_folder(tmp_path / "img"), "--out", tmp_path / "run",
+                       "--config", tmp_path / "k.yaml", "--quiet")
+    assert_one_line_error(code, err, *fragments)
+    assert not (tmp_path / "run").exists()
+
+
+def test_odometry_config_with_a_negative_seed_is_one_line(capsys, tmp_path):
+    (tmp_path / "o.yaml").write_text("seed: -1\n")
+    code, _, err = run(capsys, "odometry", tmp_path / "seq", "--selector", "geometric", "--config",
+                       tmp_path / "o.yaml", "--out", tmp_path / "out", "--quiet")
+    assert_one_line_error(code, err, "o.yaml.seed", "expected a seed")
+
+
 def test_console_script_error_has_no_traceback(tmp_path):
     exe = PROJECT_ROOT / ".venv" / "bin" / "keyshot"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "keyshot_torch.cli"]

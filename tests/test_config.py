@@ -1,11 +1,16 @@
+import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import pytest
 
-from keyshot_torch.config import from_dict, load_config, save_config, to_dict
+from keyshot_torch.keyshot.config import KeyShotConfig
+from keyshot_torch.config import (ALLOW_INF, apply_overrides, from_dict, load_config, load_yaml, parse_overrides,
+                                  save_config, to_dict)
 from keyshot_torch.errors import FormatError, InputError
+from keyshot_torch.odometry.config import OdometryConfig
 from keyshot_torch.synth.config import SynthConfig
+from training.config import TrainConfig
 from conftest import PROJECT_ROOT
 
 
@@ -74,3 +79,95 @@ def test_shipped_euroc_configs_load(name):
     cfg = load_config(SynthConfig, PROJECT_ROOT / "configs/synth" / name)
     assert cfg.trajectory == "euroc" and cfg.rig.stereo and cfg.rig.fps == 20.0
     assert (cfg.rig.width, cfg.rig.height, cfg.rig.fx) == (752, 480, 458.654)
+
+
+@pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan, 10 ** 400])
+def test_non_finite_numbers_are_refused_with_the_field_named(value):
+    with pytest.raises(InputError, match=r"config\.delta_s: expected a finite number"):
+        from_dict(KeyShotConfig, {"delta_s": value})
+    with pytest.raises(InputError, match=r"config\.appearance\.kernel_width: expected a finite number"):
+        from_dict(KeyShotConfig, {"appearance": {"kernel_width": value}})
+    with pytest.raises(InputError, match=r"config\.inner\.size\[1\]: expected a finite number"):
+        from_dict(Outer, {"inner": {"size": [1.0, value]}})
+
+
+@dataclass(frozen=True)
+class Limits:
+    most: Annotated[float, ALLOW_INF] = math.inf
+
+
+def test_a_field_may_allow_infinity_but_never_nan():
+    assert from_dict(Limits, {"most": -math.inf}).most == -math.inf
+    with pytest.raises(InputError, match="most: expected a finite number, got nan"):
+        from_dict(Limits, {"most": math.nan})
+
+
+def test_integers_must_fit_in_64_bits():
+    assert from_dict(Outer, {"count": 2 ** 63 - 1}).count == 2 ** 63 - 1
+    with pytest.raises(InputError, match="count: expected an integer that fits in 64 bits, got 922337"):
+        from_dict(Outer, {"count": 2 ** 63})
+    with pytest.raises(InputError, match="count: expected an integer that fits in 64 bits, got an integer of"):
+        from_dict(Outer, {"count": -10 ** 300})
+
+
+@pytest.mark.parametrize("cls, data, where", [
+    (SynthConfig, {"seed": -1}, "seed"), (KeyShotConfig, {"seed": -1}, "seed"),
+    (OdometryConfig, {"seed": -5}, "seed"), (TrainConfig, {"seed": 2 ** 32}, "seed"),
+    (TrainConfig, {"data": {"train": [{"seeds": [1, -1]}]}}, r"data\.train\[0\]\.seeds\[1\]"),
+])
+def test_seeds_are_checked_at_parse_time(cls, data, where):
+    with pytest.raises(InputError, match=where + r": expected a seed \(integer\) in 0\.\.4294967295"):
+        from_dict(cls, data)
+
+
+def test_overrides_of_load_config_get_the_same_checks(tmp_path):
+    assert load_config(SynthConfig, seed=7).seed == 7
+    with pytest.raises(InputError, match=r"SynthConfig\.seed: expected a seed"):
+        load_config(SynthConfig, seed=-1)
+    (tmp_path / "s.yaml").write_text("frames: 5\n")
+    with pytest.raises(InputError, match=r"s\.yaml\.frames: expected an integer"):
+        load_config(SynthConfig, tmp_path / "s.yaml", frames="many")
+
+
+def test_keys_that_are_not_strings_are_named():
+    with pytest.raises(InputError, match=r"unknown key\(s\) 1, None, colour for Outer"):
+        from_dict(Outer, {1: 2, None: 3, "colour": 4})
+
+
+def test_yaml_reads_yaml_1_2_exponents_as_numbers(tmp_path):
+    (tmp_path / "n.yaml").write_text("a: 1e-2\nb: 5E3\nc: -1.0e5\nd: '1e-2'\ne: 12\nf: .5e1\ng: 1.5\nh: e5\n")
+    data = load_yaml(tmp_path / "n.yaml")
+    assert data == {"a": 0.01, "b": 5000.0, "c": -100000.0, "d": "1e-2", "e": 12, "f": 5.0, "g": 1.5, "h": "e5"}
+    assert type(data["e"]) is int
+    (tmp_path / "k.yaml").write_text("delta_s: 25e-1\nappearance: {kernel_width: 5e-1}\n")
+    config = load_config(KeyShotConfig, tmp_path / "k.yaml")
+    assert (config.delta_s, config.appearance.kernel_width) == (2.5, 0.5)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("a: 2020-13-45\n", "bad value"), (f"a: {'9' * 5000}\n", "bad value"),
+    ("a: " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply"),
+])
+def test_yaml_values_the_constructors_refuse_are_format_errors(tmp_path, text, message):
+    (tmp_path / "v.yaml").write_text(text)
+    with pytest.raises(FormatError, match=r"v\.yaml.*" + message):
+        load_yaml(tmp_path / "v.yaml")
+
+
+def test_a_config_that_is_not_utf8_is_a_format_error(tmp_path):
+    (tmp_path / "b.yaml").write_bytes(b"seed: \xff\xfe\n")
+    with pytest.raises(FormatError, match="not a UTF-8 text file"):
+        load_yaml(tmp_path / "b.yaml")
+
+
+def test_set_overrides_are_yaml_values_on_dotted_keys():
+    overrides = parse_overrides(["optim.lr=1e-2", "dagger.rounds=0", "data.cache_dir=out/x", "model.hidden_size="])
+    assert overrides == {"optim.lr": 0.01, "dagger.rounds": 0, "data.cache_dir": "out/x", "model.hidden_size": None}
+    data = apply_overrides({"optim": {"lr": 1.0}, "seed": 3}, overrides)
+    assert data == {"optim": {"lr": 0.01}, "seed": 3, "dagger": {"rounds": 0}, "data": {"cache_dir": "out/x"},
+                    "model": {"hidden_size": None}}
+    for bad in ("rounds", "=3", "dagger..rounds=1", "a=[1, 2", "a=!!python/name:os.system"):
+        with pytest.raises(InputError, match="--set"):
+            parse_overrides([bad])
+    with pytest.raises(InputError, match="override seed.x: seed is not a mapping"):
+        apply_overrides({"seed": 3}, {"seed.x": 1})

@@ -6,23 +6,12 @@ import json
 import sys
 from pathlib import Path
 
-import yaml
-
-from keyshot_torch.errors import InputError, KeyshotError
+from keyshot_torch.config import parse_overrides
+from keyshot_torch.errors import KeyshotError
 from keyshot_torch.files import TIMING_JSON
 
 from .config import DEFAULT_CONFIG
 from .run import train_command
-
-
-def _parse_overrides(items: list[str]) -> dict:
-    overrides = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise InputError(f"--set {item}: expected KEY=VALUE, e.g. dagger.rounds=0")
-        overrides[key] = yaml.safe_load(value)
-    return overrides
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     try:
-        metrics = train_command(args.config, args.out, not args.no_progress, _parse_overrides(args.set))
+        metrics = train_command(args.config, args.out, not args.no_progress, parse_overrides(args.set))
     except KeyshotError as exc:
         print(f"python -m training: error: {exc}", file=sys.stderr)
         return 2

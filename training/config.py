@@ -12,7 +12,7 @@ from pathlib import Path
 
 import yaml
 
-from keyshot_torch.config import to_dict
+from keyshot_torch.config import Seed, to_dict
 from keyshot_torch.errors import InputError
 from keyshot_torch.selectors.geometric import GeometricConfig
 from keyshot_torch.selectors.learned import LearnedConfig
@@ -31,7 +31,7 @@ class SequenceSet:
     """
 
     synth: str = "configs/synth/handheld.yaml"
-    seeds: tuple[int, ...] = (0,)
+    seeds: tuple[Seed, ...] = (0,)
     start_s: tuple[float, ...] = ()
     duration_s: float | None = None
     frames: int | None = None
@@ -121,7 +121,7 @@ class TrainConfig:
     """Everything ``keyshot train`` needs. ``threads`` sets ``torch.set_num_threads``; ``seed`` seeds torch, numpy
     and Python (``lightning.seed_everything``)."""
 
-    seed: int = 0
+    seed: Seed = 0
     threads: int = 1
     teacher: GeometricConfig = field(default_factory=GeometricConfig)
     data: DataConfig = field(default_factory=DataConfig)

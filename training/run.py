@@ -30,8 +30,7 @@ import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
 
-from keyshot_torch.config import from_dict, load_yaml, save_config
-from keyshot_torch.errors import InputError
+from keyshot_torch.config import apply_overrides, from_dict, load_yaml, save_config
 from keyshot_torch.evaluation.selection import precision_recall_f1
 from keyshot_torch.policy.model import KeyframePolicyNet
 from keyshot_torch.policy.runtime import save_bundle
@@ -45,15 +44,7 @@ from .module import PolicyModule
 
 def load_train_config(config_path: str | Path | None, overrides: dict | None = None) -> TrainConfig:
     """The config file (None: defaults) with ``overrides`` (dotted keys, e.g. ``{"dagger.rounds": 0}``) applied."""
-    data = load_yaml(config_path) if config_path is not None else {}
-    for dotted, value in (overrides or {}).items():
-        node = data
-        *parents, leaf = dotted.split(".")
-        for key in parents:
-            node = node.setdefault(key, {})
-            if not isinstance(node, dict):
-                raise InputError(f"override {dotted}: {key} is not a mapping")
-        node[leaf] = value
+    data = apply_overrides(load_yaml(config_path) if config_path is not None else {}, overrides or {})
     return from_dict(TrainConfig, data, where=str(config_path or "TrainConfig"))
 
 

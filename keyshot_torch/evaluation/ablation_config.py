@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, get_args
 
-from ..config import from_dict, load_yaml, project_path
+from ..config import Seed, from_dict, load_yaml, project_path
 from ..errors import InputError
 from ..odometry.config import MODES, Mode, OdometryConfig
 from .selection import BOUNDARY_TOLERANCE
@@ -77,7 +77,7 @@ class AblationFile:
     sequences: tuple[SequenceEntry, ...]
     selectors: tuple[VariantEntry, ...] = ()
     variants: tuple[VariantEntry, ...] = ()
-    seeds: tuple[int, ...] = (0,)
+    seeds: tuple[Seed, ...] = (0,)
     modes: tuple[Mode, ...] = ("stereo",)
     frames: int | None = None
     odometry: dict = field(default_factory=dict)

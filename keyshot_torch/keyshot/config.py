@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ..config import Seed
 from ..errors import InputError
 from ..appearance.config import AppearanceConfig
 
@@ -97,7 +98,7 @@ class KeyShotConfig:
     peak_smoothing_s: float = 0.0
     peak_window_s: float = 1.5
     max_gap_s: float | None = 5.0
-    seed: int = 0
+    seed: Seed = 0
     scene_grid: tuple[int, int] = (6, 6)
     scene_bins: int = 16
     alpha: float = 0.95

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from ..config import Seed
 from ..errors import InputError
 
 Mode = Literal["stereo", "stereo-inertial"]
@@ -76,7 +77,7 @@ class OdometryConfig:
     mode: Mode = "stereo"
     back_end: BackEnd = "local-ba"
     tracking: Tracking = "last-keyframe"
-    seed: int = 0
+    seed: Seed = 0
     min_depth_m: float = 0.2
     max_depth_m: float = 20.0
     disparity_sigma_px: float = 0.3

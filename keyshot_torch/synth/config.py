@@ -4,6 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from ..config import Seed
+
 
 @dataclass(frozen=True)
 class RigConfig:
@@ -88,7 +90,7 @@ class SynthConfig:
     """Everything ``keyshot synth`` needs; ``frames`` (if set) cuts the sequence to its first N frames."""
 
     trajectory: Literal["handheld", "euroc"] = "handheld"
-    seed: int = 0
+    seed: Seed = 0
     frames: int | None = None
     rig: RigConfig = field(default_factory=RigConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)

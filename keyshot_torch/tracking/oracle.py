@@ -11,6 +11,7 @@ from typing import Iterator
 
 import numpy as np
 
+from ..config import Seed
 from ..errors import InputError
 from ..synth.world import SyntheticSequence
 from ..types import FrameObservation
@@ -23,7 +24,7 @@ class OracleConfig:
     pixel_noise_px: float = 0.0
     depth_noise_rel: float = 0.0
     with_images: bool = False
-    seed: int = 0
+    seed: Seed = 0
 
 
 def _pose_at(sequence: SyntheticSequence, t_ns: np.ndarray) -> np.ndarray:

@@ -253,6 +253,50 @@ def test_nanosecond_names_give_times(tmp_path):
     assert not numbered.timestamps_from_names and numbered.t_ns.tolist() == [0, 100_000_000, 200_000_000]
 
 
+def test_names_too_long_for_int64_or_with_other_digits_are_not_times(tmp_path):
+    big = 10 ** 19  # 20 digits: more than int64 holds
+    write_images(tmp_path / "big", [f"{big + k * 50_000_000}.png" for k in range(3)])
+    source = ImageFolderSource(tmp_path / "big", fps=5.0)
+    assert not source.timestamps_from_names and source.t_ns.tolist() == [0, 200_000_000, 400_000_000]
+    write_images(tmp_path / "sup", ["1\u00b2.png", "2\u00b2.png", "\u00b3.png", "\u0661\u0662.png"])
+    source = ImageFolderSource(tmp_path / "sup")
+    assert not source.timestamps_from_names and len(source) == 4
+    assert [p.name for p in source.paths] == ["1\u00b2.png", "2\u00b2.png", "\u00b3.png", "\u0661\u0662.png"]
+    assert sorted(["b\u00b22", "a10", "a9\u00b2"], key=natural_key) == ["a9\u00b2", "a10", "b\u00b22"]
+
+
+def damaged_pngs(good: bytes) -> dict[str, bytes]:
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 0xFF
+    return {"signature_only": good[:8], "header_cut": good[:20], "data_cut": good[:len(good) - 20],
+            "crc": bytes(flipped), "no_iend": good[:-12], "empty": b""}
+
+
+def test_damaged_pngs_are_one_format_error_and_nothing_on_stderr(tmp_path, capfd):
+    write_images(tmp_path / "ok", ["0.png"], size=(64, 48))
+    good = (tmp_path / "ok" / "0.png").read_bytes()
+    for name, data in damaged_pngs(good).items():
+        folder = tmp_path / name
+        write_images(folder, ["0.png"], size=(64, 48))
+        (folder / "1.png").write_bytes(data)
+        source = ImageFolderSource(folder)
+        with pytest.raises(FormatError, match="1.png: (damaged PNG|empty image file)"):
+            source.image(1)
+    captured = capfd.readouterr()
+    assert captured.err == "" and captured.out == ""
+
+
+def test_a_damaged_png_in_the_cli_is_one_line(tmp_path, capfd):
+    from keyshot_torch.cli import main
+
+    write_images(tmp_path / "f", ["0.png"], size=(64, 48))
+    (tmp_path / "f" / "0.png").write_bytes((tmp_path / "f" / "0.png").read_bytes()[:8])
+    assert main(["info", str(tmp_path / "f")]) == 2
+    err = capfd.readouterr().err
+    assert err.strip().splitlines() == [f"keyshot info: error: {tmp_path / 'f' / '0.png'}: damaged PNG: no IEND "
+                                        "chunk (truncated)"]
+
+
 def test_gray_resize_and_summary(tmp_path):
     write_images(tmp_path / "f", ["a.jpg", "b.jpeg", "c.tif"], size=(40, 30))
     source = ImageFolderSource(tmp_path / "f", resize=(20, 16), gray=True)

@@ -29,7 +29,7 @@ import yaml
 from ..errors import FormatError, InputError
 from ..types import Camera, Frame, ImuSamples, StereoFrame, StereoRig, Trajectory
 from . import csvio
-from .images import check_every
+from .images import check_every, read_image
 
 IMU_NOISE_KEYS = ("gyroscope_noise_density", "gyroscope_random_walk",
                   "accelerometer_noise_density", "accelerometer_random_walk")
@@ -236,9 +236,7 @@ def _median_rate_hz(t_ns: np.ndarray) -> float:
 
 
 def _read_image(path: Path, gray: bool, camera: Camera) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
-    if image is None:
-        raise FormatError(path, "unreadable image")
+    image = read_image(path, cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
     if image.shape[:2] != (camera.height, camera.width):
         raise FormatError(path, f"image is {image.shape[1]}x{image.shape[0]}, sensor.yaml says "
                                 f"{camera.width}x{camera.height}")

@@ -1,12 +1,19 @@
 """A folder of image files as a frame source (natural sort order, times from the names or from ``fps``).
 
-Times: when every file stem is an integer, strictly increasing, with a median step of at least 1 ms
-(as for EuRoC's ``<t_ns>.png``), the stems are the ``t_ns`` and ``fps`` is measured from them; otherwise
-(``frame_0001.png``, ``1.png``, ``2.png``, ...) frame ``i`` gets ``t_ns = round(i * 1e9 / fps)``.
+Times: when every file stem is a number of ASCII digits that fits in int64, strictly increasing, with a median
+step of at least 1 ms (as for EuRoC's ``<t_ns>.png``), the stems are the ``t_ns`` and ``fps`` is measured from
+them; otherwise (``frame_0001.png``, ``1.png``, ``2.png``, ...) frame ``i`` gets ``t_ns = round(i * 1e9 / fps)``.
+
+Images are read by :func:`read_image`, which checks a PNG's chunks before decoding and keeps OpenCV's and
+libpng's own messages off stderr: a damaged file is one :class:`FormatError`, nothing else.
 """
 from __future__ import annotations
 
 import re
+import struct
+import threading
+import zlib
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
@@ -18,6 +25,8 @@ from ..types import Frame
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 MIN_NAME_STEP_NS = 1_000_000
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_DIGITS = re.compile(r"([0-9]+)")
 
 
 def check_every(every) -> int:
@@ -50,13 +59,81 @@ def prepare_image(bgr: np.ndarray, resize: tuple[int, int] | None, gray: bool) -
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY if gray else cv2.COLOR_BGR2RGB)
 
 
+_quiet_lock = threading.Lock()
+_quiet_users = 0
+_saved_log_level = None
+
+
+@contextmanager
+def quiet_opencv() -> Iterator[None]:
+    """Silence OpenCV's own logging (its ``[ERROR:...]`` lines) inside the block; safe across threads."""
+    global _quiet_users, _saved_log_level
+    with _quiet_lock:
+        if _quiet_users == 0:
+            _saved_log_level = cv2.utils.logging.getLogLevel()
+            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+        _quiet_users += 1
+    try:
+        yield
+    finally:
+        with _quiet_lock:
+            _quiet_users -= 1
+            if _quiet_users == 0:
+                cv2.utils.logging.setLogLevel(_saved_log_level)
+
+
+def png_problem(data: bytes) -> str | None:
+    """What is wrong with the chunk structure of PNG bytes, or None: the signature, IHDR first, every chunk inside
+    the file with a matching CRC, IEND last. (libpng prints its own complaints about these on stderr.)"""
+    if not data.startswith(PNG_SIGNATURE):
+        return "no PNG signature"
+    view, offset, first = memoryview(data), len(PNG_SIGNATURE), True
+    while offset + 12 <= len(data):
+        length, kind = struct.unpack_from(">I4s", data, offset)
+        end = offset + 12 + length
+        if end > len(data):
+            return f"chunk {kind!r} at byte {offset} runs past the end of the file (truncated)"
+        if first and kind != b"IHDR":
+            return "the first chunk is not IHDR"
+        if zlib.crc32(view[offset + 4:end - 4]) != struct.unpack_from(">I", data, end - 4)[0]:
+            return f"chunk {kind!r} at byte {offset} fails its CRC"
+        if kind == b"IEND":
+            return None
+        offset, first = end, False
+    return "no IEND chunk (truncated)"
+
+
+def read_image(path: str | Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
+    """An image file decoded by OpenCV (``flags`` as for ``cv2.imread``): ``(H, W, 3)`` BGR or ``(H, W)`` gray.
+
+    Raises:
+        FormatError: an empty, unreadable or damaged file (a PNG is checked with :func:`png_problem` first).
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise FormatError(path, f"cannot read the image ({exc.strerror or exc})") from None
+    if not data:
+        raise FormatError(path, "empty image file")
+    if data.startswith(PNG_SIGNATURE):
+        problem = png_problem(data)
+        if problem:
+            raise FormatError(path, f"damaged PNG: {problem}")
+    with quiet_opencv():
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if image is None:
+        raise FormatError(path, "unreadable image")
+    return image
+
+
 def natural_key(name: str) -> list:
-    """Sort key putting ``img2`` before ``img10``."""
-    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+    """Sort key putting ``img2`` before ``img10`` (runs of ASCII digits compare as numbers)."""
+    return [int(part) if i % 2 else part.lower() for i, part in enumerate(_DIGITS.split(name))]
 
 
 def _stamps_from_names(paths: list[Path]) -> np.ndarray | None:
-    if not all(p.stem.isdigit() for p in paths):
+    if not all(_DIGITS.fullmatch(p.stem) and len(p.stem) <= 19 and int(p.stem) < 2 ** 63 for p in paths):
         return None
     stamps = np.array([int(p.stem) for p in paths], dtype=np.int64)
     steps = np.diff(stamps)
@@ -117,9 +194,7 @@ class ImageFolderSource:
 
     def _read_bgr(self, index: int) -> np.ndarray:
         path = self.paths[index]
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise FormatError(path, "unreadable image")
+        bgr = read_image(path, cv2.IMREAD_COLOR)
         if index and self.resize is None and (bgr.shape[1], bgr.shape[0]) != self.native_resolution:
             raise FormatError(path, f"image is {bgr.shape[1]}x{bgr.shape[0]}, the first image is "
                                     f"{self.native_resolution[0]}x{self.native_resolution[1]}; "

@@ -63,3 +63,68 @@ def test_select_bad_input_is_one_line(world, tmp_path, capsys):
     real = shared_path("euroc_micro_V1_01")
     assert main(["select", str(real), "--selector", "geometric", "--front-end", "oracle", "--quiet"]) == 2
     assert "synthetic world" in capsys.readouterr().err
+
+
+def damaged_copy(world, tmp_path, name, damage):
+    import shutil
+
+    copy = tmp_path / name
+    shutil.copytree(world, copy, ignore=shutil.ignore_patterns("data"))
+    for camera in (world / "mav0").iterdir():
+        if (camera / "data").is_dir():  # the images are not damaged: link them
+            (copy / "mav0" / camera.name / "data").symlink_to(camera / "data")
+        elif (camera / "data.csv").is_file():
+            shutil.copy(camera / "data.csv", copy / "mav0" / camera.name / "data.csv")
+    damage(copy)
+    return copy
+
+
+def _cut(path, keep):
+    data = path.read_bytes()
+    path.write_bytes(data[:int(len(data) * keep)])
+
+
+def _landmark_value(text):
+    def damage(copy):
+        lines = (copy / "landmarks.csv").read_text().splitlines()
+        fields = lines[3].split(",")  # line 4: the header, then landmarks 0, 1, 2
+        fields[2] = text
+        lines[3] = ",".join(fields)
+        (copy / "landmarks.csv").write_text("\n".join(lines) + "\n")
+    return damage
+
+
+def _observation_arrays(**changes):
+    import numpy as np
+
+    def damage(copy):
+        with np.load(copy / "observations.npz") as data:
+            arrays = {k: data[k] for k in data.files}
+        for key, value in changes.items():
+            if value is None:
+                del arrays[key]
+            else:
+                arrays[key] = value(arrays[key])
+        np.savez(copy / "observations.npz", **arrays)
+    return damage
+
+
+@pytest.mark.parametrize("damage, fragments", [
+    (lambda c: _cut(c / "observations.npz", 0.5), ("observations.npz", "not a readable .npz")),
+    (lambda c: _cut(c / "observations.npz", 0.98), ("observations.npz", "not a readable .npz")),
+    (_landmark_value("abc"), ("landmarks.csv:4", "y: expected a number, got 'abc'")),
+    (_landmark_value("nan"), ("landmarks.csv:4", "y: expected a finite number, got 'nan'")),
+    (_landmark_value("1,2"), ("landmarks.csv:4", "expected 8 fields, got 9")),
+    (_observation_arrays(depth=None), ("observations.npz", "missing array(s) depth")),
+    (_observation_arrays(u=lambda u: u.astype(object)), ("observations.npz", "not a readable .npz")),
+    (_observation_arrays(landmark_id=lambda i: i + 10 ** 6), ("observations.npz", "landmark_id: expected")),
+    (_observation_arrays(depth=lambda d: -d), ("observations.npz", "depth: expected depths > 0")),
+    (_observation_arrays(v=lambda v: v * float("nan")), ("observations.npz", "v: expected finite")),
+    (_observation_arrays(frame_index=lambda f: f[::-1]), ("observations.npz", "sorted by frame")),
+])
+def test_a_damaged_world_is_one_line(world, tmp_path, capfd, damage, fragments):
+    copy = damaged_copy(world, tmp_path, "damaged", damage)
+    code = main(["select", str(copy), "--selector", "geometric", "--quiet"])
+    err = capfd.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert all(f in err for f in fragments), err

@@ -14,7 +14,6 @@ from keyshot_torch.evaluation.selection import (
     item_stretches,
     keyframe_tolerance_match,
     keyshot_coverage,
-    load_labels,
     precision_recall_f1,
     revisit_scores,
     rules_of,
@@ -23,6 +22,7 @@ from keyshot_torch.evaluation.selection import (
 )
 from keyshot_torch.keyshot.result import KeyShotResult, LoopClosure, Segment
 from keyshot_torch.keyshot.run_io import read_keyshot_run, write_keyshot_run
+from keyshot_torch.sources.labels import read_labels
 
 LABELS = {
     "frames": 100, "fps": 10.0,
@@ -124,16 +124,16 @@ def test_item_stretches_and_keyshot_coverage():
 def test_load_labels_checks_coverage(tmp_path):
     path = tmp_path / "labels.json"
     path.write_text(json.dumps(LABELS))
-    assert load_labels(path)["frames"] == 100
+    assert read_labels(path)["frames"] == 100
     broken = dict(LABELS, segments=LABELS["segments"][:-1])
     path.write_text(json.dumps(broken))
     with pytest.raises(FormatError, match=r"cover frames 0\.\.84, expected 0\.\.99"):
-        load_labels(path)
+        read_labels(path)
     path.write_text("{not json")
     with pytest.raises(FormatError, match="not valid JSON"):
-        load_labels(path)
+        read_labels(path)
     with pytest.raises(InputError, match="not found"):
-        load_labels(tmp_path / "absent.json")
+        read_labels(tmp_path / "absent.json")
 
 
 def test_uniform_boundaries():
@@ -267,7 +267,7 @@ def test_score_table_known_answers(tmp_path):
     result = _run_result([0, 22, 41, 56, 76, 86], keyframes=[10, 30, 47, 65, 80, 92],
                          closures=[LoopClosure(90, 12, 0.9)])
     write_keyshot_run(result, tmp_path / "run", input_path=tmp_path / "absent_input")
-    rows = score_run(read_keyshot_run(tmp_path / "run"), load_labels(labels_path), baselines=False)
+    rows = score_run(read_keyshot_run(tmp_path / "run"), read_labels(labels_path), baselines=False)
     ours = rows[0]
     assert ours.boundaries["segments"] == (1.0, 1.0, 1.0)
     # 22 has no item boundary within 5 frames under the "items" rule.

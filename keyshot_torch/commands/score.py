@@ -22,13 +22,13 @@ from ..evaluation.selection import (
     boundaries_of_segments,
     boundary_scores,
     keyshot_coverage,
-    load_labels,
     revisit_scores,
     rules_of,
     true_boundaries,
     uniform_boundaries,
 )
 from ..keyshot.run_io import KeyShotRun, read_keyshot_run
+from ..sources.labels import read_labels
 
 
 @dataclass(frozen=True)
@@ -138,7 +138,7 @@ def score_command(run_dir: str | Path, labels_path: str | Path, tolerance: int =
                   baselines: bool = True) -> str:
     """The ``keyshot score`` table of one run folder against its ``labels.json``."""
     run = read_keyshot_run(run_dir)
-    labels = load_labels(labels_path)
+    labels = read_labels(labels_path)
     rows = score_run(run, labels, tolerance, baselines)
     return f"{run_dir}\n" + format_table(rows, tolerance) + _footer(labels, baselines, run)
 
@@ -148,7 +148,7 @@ def score_many_command(pairs: list[tuple[str | Path, str | Path]], tolerance: in
     """One table per ``(run_dir, labels_path)`` pair and a table of the means over all of them."""
     parts, tables = [], []
     for run_dir, labels_path in pairs:
-        labels = load_labels(labels_path)
+        labels = read_labels(labels_path)
         run = read_keyshot_run(run_dir)
         rows = score_run(run, labels, tolerance, baselines)
         tables.append(rows)

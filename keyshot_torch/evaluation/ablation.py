@@ -145,19 +145,13 @@ def _keyshot_cell(task: CellTask) -> dict:
     from ..keyshot.config import KeyShotConfig
     from ..keyshot.pipeline import run_keyshot
     from ..sources.open import open_sequence
+    from ..sources.labels import read_labels
     from ..synth.trajectory import cut_labels
-    from .selection import (
-        boundaries_of_segments,
-        boundary_scores,
-        load_labels,
-        revisit_scores,
-        rules_of,
-        true_boundaries,
-    )
+    from .selection import boundaries_of_segments, boundary_scores, revisit_scores, rules_of, true_boundaries
 
     config = from_dict(KeyShotConfig, task.params, where=f"{task.cell}: params")
     source = open_sequence(task.sequence_path)
-    labels = load_labels(Path(task.sequence_path) / "labels.json")
+    labels = read_labels(Path(task.sequence_path) / "labels.json")
     started = time.perf_counter()
     result = run_keyshot(source, config, progress=False, limit=task.frames)
     wall_s = time.perf_counter() - started

@@ -22,14 +22,13 @@ Choices:
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Literal, Sequence
 
 import numpy as np
 
-from ..errors import FormatError, InputError
+from ..errors import InputError
 
 BOUNDARY_RULES = ("views", "items", "segments")
 BOUNDARY_TOLERANCE = 5
@@ -98,45 +97,6 @@ def boundary_scores(predicted_boundaries: Iterable[int], true_boundaries: Iterab
 
 
 # ----------------------------------------------------------------------------------------- labels
-
-def load_labels(path: str | Path) -> dict:
-    """Read a ``labels.json`` (from ``keyshot synth``) and check the keys the scoring uses."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: labels file not found")
-    try:
-        labels = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(path, f"not valid JSON ({exc})", getattr(exc, "lineno", None)) from None
-    check_labels(labels, path)
-    return labels
-
-
-def check_labels(labels: dict, where: str | Path = "labels") -> None:
-    """Raise :class:`FormatError` unless ``labels`` has ``frames`` and ``segments`` covering every frame in
-    order, and well-formed ``revisits``."""
-    if not isinstance(labels, dict):
-        raise FormatError(where, f"expected a JSON object, got {type(labels).__name__}")
-    for key in ("frames", "segments"):
-        if key not in labels:
-            raise FormatError(where, f"missing key '{key}'")
-    frames = labels["frames"]
-    if not isinstance(frames, int) or frames <= 0:
-        raise FormatError(where, f"'frames': expected a positive integer, got {frames!r}")
-    expected_start = 0
-    for i, segment in enumerate(labels["segments"]):
-        if not isinstance(segment, dict) or not {"start", "end"} <= set(segment):
-            raise FormatError(where, f"'segments[{i}]': expected an object with start, end, kind, item")
-        if segment["start"] != expected_start or segment["end"] < segment["start"]:
-            raise FormatError(where, f"'segments[{i}]': expected start {expected_start} and end >= start, got "
-                                     f"start {segment['start']}, end {segment['end']}")
-        expected_start = segment["end"] + 1
-    if expected_start != frames:
-        raise FormatError(where, f"'segments': cover frames 0..{expected_start - 1}, expected 0..{frames - 1}")
-    for i, revisit in enumerate(labels.get("revisits", [])):
-        if not isinstance(revisit, dict) or not {"start", "end", "item"} <= set(revisit):
-            raise FormatError(where, f"'revisits[{i}]': expected an object with start, end, item, first_seen")
-
 
 def _item_in_focus(segment: dict):
     return None if segment.get("kind") == "transit" else segment.get("item")

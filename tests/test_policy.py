@@ -289,19 +289,28 @@ def test_missing_and_foreign_policy_files(tmp_path):
         load_policy(tmp_path / "other.pt", runtime="tflite")
 
 
-def tiny_onnx(path, metadata: dict[str, str]) -> None:
-    """A hand-built graph with the policy's I/O: probability = sigmoid(mean(features)), state_out = state."""
+def tiny_onnx(path, metadata: dict[str, str], features: int = F, state: int = 4, state_out: int | None = None,
+              one_stream: bool = False) -> None:
+    """A hand-built graph with the policy's I/O: probability = sigmoid(mean(features)), state_out = state.
+
+    ``features``, ``state``, ``state_out`` are the declared sizes; ``one_stream`` reshapes the probability to
+    ``(1,)`` inside the graph, so the declared shapes are right but a batch of two fails at run time."""
     import onnx
     from onnx import TensorProto, helper
 
+    nodes = [helper.make_node("ReduceMean", ["features"], ["mean"], axes=[1], keepdims=0)]
+    initializers = []
+    if one_stream:
+        initializers.append(helper.make_tensor("one", TensorProto.INT64, [1], [1]))
+        nodes.append(helper.make_node("Reshape", ["mean", "one"], ["mean_one"]))
+    nodes += [helper.make_node("Sigmoid", ["mean_one" if one_stream else "mean"], ["probability"]),
+              helper.make_node("Identity", ["state"], ["state_out"])]
     graph = helper.make_graph(
-        [helper.make_node("ReduceMean", ["features"], ["mean"], axes=[1], keepdims=0),
-         helper.make_node("Sigmoid", ["mean"], ["probability"]),
-         helper.make_node("Identity", ["state"], ["state_out"])],
-        "tiny", [helper.make_tensor_value_info(INPUT_NAMES[0], TensorProto.FLOAT, ["batch", F]),
-                 helper.make_tensor_value_info(INPUT_NAMES[1], TensorProto.FLOAT, ["batch", 4])],
+        nodes, "tiny", [helper.make_tensor_value_info(INPUT_NAMES[0], TensorProto.FLOAT, ["batch", features]),
+                        helper.make_tensor_value_info(INPUT_NAMES[1], TensorProto.FLOAT, ["batch", state])],
         [helper.make_tensor_value_info(OUTPUT_NAMES[0], TensorProto.FLOAT, ["batch"]),
-         helper.make_tensor_value_info(OUTPUT_NAMES[1], TensorProto.FLOAT, ["batch", 4])])
+         helper.make_tensor_value_info(OUTPUT_NAMES[1], TensorProto.FLOAT, ["batch", state_out or state])],
+        initializer=initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
     model.ir_version = 8
     for key, value in metadata.items():
@@ -363,6 +372,25 @@ def test_onnx_policy_with_another_contract_fails_at_load(home, changes, error, m
         OnnxPolicy(home / "bad.onnx")
     with pytest.raises(error, match=message):
         make_selector("learned", {"policy": str(home / "bad.onnx")})
+
+
+@pytest.mark.parametrize("graph, changes, message", [
+    ({"features": 7}, {}, r"features: expected a float tensor of shape \[batch, 20\].*got tensor\(float\) of shape "
+                          r"\['batch', 7\]"),
+    ({}, {META_STATE_SIZE: "8"}, r"state: expected a float tensor of shape \[batch, 8\] .*state size 8"),
+    ({"state": 4, "state_out": 5}, {}, r"state_out: expected a float tensor of shape \[batch, 4\]"),
+    ({}, {META_STATE_SIZE: "0"}, "expected a state size >= 1"),
+    ({}, {META_STATE_SIZE: "four"}, "unreadable ONNX metadata"),
+    ({}, {META_MEAN: json.dumps([0.0] * (F - 1))}, r"20 normalisation values, got 4, mean \(19,\)"),
+    ({}, {META_STD: json.dumps([[1.0]] * F)}, r"std \(20, 1\)"),
+    ({"one_stream": True}, {}, "the graph fails on a batch of 2"),
+])
+def test_onnx_policy_with_other_shapes_fails_at_load(home, graph, changes, message):
+    tiny_onnx(home / "shape.onnx", good_metadata(**changes), **graph)
+    with pytest.raises(FormatError, match=message):
+        OnnxPolicy(home / "shape.onnx")
+    with pytest.raises(FormatError, match=message):
+        make_selector("learned", {"policy": str(home / "shape.onnx")})
 
 
 def test_onnx_without_metadata_or_not_onnx(home):

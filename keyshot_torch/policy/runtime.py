@@ -229,6 +229,10 @@ class OnnxPolicy(_Policy):
         if tuple(inputs) != INPUT_NAMES or tuple(outputs) != OUTPUT_NAMES:
             raise FormatError(path, f"expected inputs {list(INPUT_NAMES)} and outputs {list(OUTPUT_NAMES)}, "
                                     f"got {inputs} and {outputs}")
+        if self.state_size < 1 or self.mean.shape != (len(FEATURE_NAMES),) or self.std.shape != self.mean.shape:
+            raise FormatError(path, f"ONNX metadata: expected a state size >= 1 and {len(FEATURE_NAMES)} normalisation "
+                                    f"values, got {self.state_size}, mean {self.mean.shape} and std {self.std.shape}")
+        _check_io(path, self.session, self.state_size)
         self.path = path
         self.version = int(meta[META_VERSION])
         self.config_hash = meta[META_CONFIG_HASH]
@@ -240,6 +244,31 @@ class OnnxPolicy(_Policy):
     def _run(self, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         probability, state = self.session.run(list(OUTPUT_NAMES), {INPUT_NAMES[0]: x, INPUT_NAMES[1]: h})
         return probability, state
+
+
+def _check_io(path: Path, session, state_size: int) -> None:
+    """Raise :class:`FormatError` unless the graph takes ``features (B, F)`` and ``state (B, H)`` float32 and
+    returns ``probability (B,)`` and ``state_out (B, H)``, ``H`` the metadata's state size and ``B`` free: the
+    declared shapes first, then a run on batches of 1 and 2."""
+    expected = {"features": [len(FEATURE_NAMES)], "state": [state_size], "probability": [],
+                "state_out": [state_size]}
+    for arg in list(session.get_inputs()) + list(session.get_outputs()):
+        want, shape = expected[arg.name], arg.shape
+        if arg.type != "tensor(float)" or not isinstance(shape, list) or shape[1:] != want:
+            raise FormatError(path, f"{arg.name}: expected a float tensor of shape [batch, {', '.join(map(str, want))}]"
+                                    f" ({len(FEATURE_NAMES)} features, state size {state_size} in the metadata), "
+                                    f"got {arg.type} of shape {shape}")
+    for batch in (1, 2):
+        feed = {INPUT_NAMES[0]: np.zeros((batch, len(FEATURE_NAMES)), np.float32),
+                INPUT_NAMES[1]: np.zeros((batch, state_size), np.float32)}
+        try:
+            probability, state = session.run(list(OUTPUT_NAMES), feed)
+        except Exception as exc:  # onnxruntime's own exception types (InvalidArgument, Fail, ...)
+            detail = " ".join(str(exc).split())[:200]
+            raise FormatError(path, f"the graph fails on a batch of {batch} ({type(exc).__name__}: {detail})") from None
+        if np.size(probability) != batch or np.shape(state) != (batch, state_size):
+            raise FormatError(path, f"on a batch of {batch} the graph returns probability {np.shape(probability)} "
+                                    f"and state_out {np.shape(state)}, expected ({batch},) and ({batch}, {state_size})")
 
 
 def load_policy(path: str | Path, runtime: str | None = None) -> TorchPolicy | OnnxPolicy:

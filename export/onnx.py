@@ -28,7 +28,7 @@ import torch
 
 from keyshot_torch.errors import InputError
 from keyshot_torch.files import check_output, write_atomic
-from keyshot_torch.policy.features import FEATURE_NAMES
+from keyshot_torch.policy.features import FEATURE_NAMES, check_threshold
 from keyshot_torch.policy.runtime import (
     INPUT_NAMES,
     META_CONFIG_HASH,
@@ -130,6 +130,7 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
         RuntimeError: onnxruntime and torch disagree (the file is not written).
     """
     checkpoint, out_path = Path(checkpoint), Path(out_path)
+    threshold = check_threshold(threshold, "export threshold")
     if out_path.suffix != ".onnx":
         raise InputError(f"{out_path}: the exported policy file must end in .onnx")
     check_output(out_path, (checkpoint,), kind="file")

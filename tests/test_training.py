@@ -226,3 +226,50 @@ def test_a_failed_cache_write_leaves_no_temporary(tiny_synth, tmp_path, monkeypa
     with pytest.raises(OSError, match="disk full"):
         sequence.save(tmp_path / "tiny.npz")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"trainer.max_epochs": -1}, "trainer: .* out of range: max_epochs"),
+    ({"trainer.max_epochs": 0}, "out of range: max_epochs"),
+    ({"trainer.devices": 0}, "out of range: devices"),
+    ({"trainer.gradient_clip_val": -1.0}, "out of range: gradient_clip_val"),
+    ({"optim.lr": 0.0}, "optim: expected lr > 0"),
+    ({"optim.lr": float("inf")}, "optim.lr: expected a finite number"),
+    ({"model.hidden_size": 0}, "model: expected hidden_size"),
+    ({"dagger.threshold": 1.0}, "dagger.threshold: expected a probability threshold strictly between 0 and 1"),
+    ({"evaluation.threshold": float("nan")}, "evaluation.threshold: expected a finite number"),
+    ({"evaluation.tolerance": -1}, "evaluation.tolerance"),
+    ({"threads": 0}, "threads: expected >= 1"),
+    ({"seed": -1}, "seed: expected a seed"),
+    ({"data.train": [{"seeds": []}]}, "seeds: expected a non-empty list of distinct seeds"),
+    ({"data.train": [{"seeds": [1, 1]}]}, "seeds: expected a non-empty list of distinct seeds"),
+    ({"data.train": [{"frames": 1}]}, "frames: expected at least 2 frames"),
+    ({"data.train": [{"duration_s": 0.0}]}, "duration_s: expected a duration > 0"),
+])
+def test_training_configs_that_would_never_end_or_make_no_sense_are_refused(override, message):
+    with pytest.raises(InputError, match=message):
+        load_train_config(None, override)
+
+
+def test_train_cli_refuses_endless_training_in_one_line(tmp_path, capsys):
+    from keyshot_torch.cli import main
+
+    (tmp_path / "t.yaml").write_text("trainer: {max_epochs: -1}\n")
+    assert main(["train", "--config", str(tmp_path / "t.yaml"), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "max_epochs" in err[0] and not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("threshold", ["nan", "2", "1", "0", "-0.5", "inf"])
+def test_export_refuses_a_threshold_that_never_or_always_fires(tmp_path, capsys, threshold):
+    from keyshot_torch.cli import main
+
+    bundle = PolicyBundle.from_model(KeyframePolicyNet(), np.zeros(len(FEATURE_NAMES)), np.ones(len(FEATURE_NAMES)),
+                                     "x")
+    save_bundle(bundle, tmp_path / "policy.pt")
+    code = main(["export", str(tmp_path / "policy.pt"), "--out", str(tmp_path / "p.onnx"), "--threshold", threshold])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "threshold strictly between 0 and 1" in err[0], err
+    assert not list(tmp_path.glob("*.onnx"))
+    with pytest.raises(InputError, match="LearnedConfig.threshold"):
+        LearnedConfig(threshold=float(threshold))

@@ -14,6 +14,7 @@ import yaml
 
 from keyshot_torch.config import Seed, to_dict
 from keyshot_torch.errors import InputError
+from keyshot_torch.policy.features import check_threshold
 from keyshot_torch.selectors.geometric import GeometricConfig
 from keyshot_torch.selectors.learned import LearnedConfig
 
@@ -35,6 +36,14 @@ class SequenceSet:
     start_s: tuple[float, ...] = ()
     duration_s: float | None = None
     frames: int | None = None
+
+    def __post_init__(self):
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise InputError(f"seeds: expected a non-empty list of distinct seeds, got {list(self.seeds)}")
+        if self.duration_s is not None and self.duration_s <= 0:
+            raise InputError(f"duration_s: expected a duration > 0 or null, got {self.duration_s}")
+        if self.frames is not None and self.frames < 2:
+            raise InputError(f"frames: expected at least 2 frames or null, got {self.frames}")
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,11 @@ class ModelConfig:
     hidden_size: int = 32
     head_size: int = 32
 
+    def __post_init__(self):
+        if min(self.hidden_size, self.head_size) < 1:
+            raise InputError(f"model: expected hidden_size and head_size >= 1, got {self.hidden_size}, "
+                             f"{self.head_size}")
+
 
 @dataclass(frozen=True)
 class OptimConfig:
@@ -76,6 +90,13 @@ class OptimConfig:
     weight_decay: float = 1e-4
     pos_weight: float | None = None
     pos_weight_power: float = 0.5
+
+    def __post_init__(self):
+        if not (self.lr > 0 and self.weight_decay >= 0 and self.pos_weight_power >= 0
+                and (self.pos_weight is None or self.pos_weight > 0)):
+            raise InputError("optim: expected lr > 0, weight_decay >= 0, pos_weight > 0 or null and "
+                             f"pos_weight_power >= 0, got {self.lr}, {self.weight_decay}, {self.pos_weight}, "
+                             f"{self.pos_weight_power}")
 
 
 @dataclass(frozen=True)
@@ -92,11 +113,13 @@ class DaggerConfig:
     def __post_init__(self):
         if self.rounds < 0 or self.first_epoch < 1 or self.every_epochs < 1:
             raise InputError("dagger: expected rounds >= 0, first_epoch >= 1 and every_epochs >= 1")
+        check_threshold(self.threshold, "dagger.threshold")
 
 
 @dataclass(frozen=True)
 class TrainerConfig:
-    """Passed to ``lightning.Trainer``."""
+    """Passed to ``lightning.Trainer`` (which checks the names of ``accelerator``, ``strategy`` and ``precision``).
+    ``max_epochs`` is a number of epochs >= 1 (Lightning's -1, "no end", is refused)."""
 
     accelerator: str = "cpu"
     devices: int = 1
@@ -107,6 +130,14 @@ class TrainerConfig:
     gradient_clip_val: float = 1.0
     deterministic: bool = True
 
+    def __post_init__(self):
+        bad = [name for name, ok in (("devices", self.devices >= 1), ("max_epochs", self.max_epochs >= 1),
+                                     ("log_every_n_steps", self.log_every_n_steps >= 1),
+                                     ("gradient_clip_val", self.gradient_clip_val >= 0)) if not ok]
+        if bad:
+            raise InputError(f"trainer: expected devices, max_epochs and log_every_n_steps >= 1 and "
+                             f"gradient_clip_val >= 0; out of range: {', '.join(bad)}")
+
 
 @dataclass(frozen=True)
 class EvaluationConfig:
@@ -114,6 +145,11 @@ class EvaluationConfig:
 
     tolerance: int = 2
     threshold: float = LearnedConfig.threshold
+
+    def __post_init__(self):
+        if self.tolerance < 0:
+            raise InputError(f"evaluation.tolerance: expected a number of frames >= 0, got {self.tolerance}")
+        check_threshold(self.threshold, "evaluation.threshold")
 
 
 @dataclass(frozen=True)
@@ -123,6 +159,10 @@ class TrainConfig:
 
     seed: Seed = 0
     threads: int = 1
+
+    def __post_init__(self):
+        if self.threads < 1:
+            raise InputError(f"threads: expected >= 1, got {self.threads}")
     teacher: GeometricConfig = field(default_factory=GeometricConfig)
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)

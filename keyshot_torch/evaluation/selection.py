@@ -23,7 +23,6 @@ Choices:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable, Literal, Sequence
 
 import numpy as np

@@ -60,6 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from ..geometry import GRID, balance_distance, cell_counts, grid_cells, so3_exp, so3_log
 from ..types import FrameObservation
 
@@ -91,6 +92,14 @@ POLICY_VERSION = 1
 """Version of the policy contract: feature definitions and order, model inputs and outputs."""
 
 MIN_AFFINE_POINTS = 6
+
+
+def check_threshold(threshold, where: str = "threshold") -> float:
+    """A key-frame probability threshold: a number strictly between 0 and 1 (a frame is a key-frame when its
+    probability exceeds it: at 1 or more none would be, at 0 or less every one)."""
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.floating)) or not 0 < threshold < 1:
+        raise InputError(f"{where}: expected a probability threshold strictly between 0 and 1, got {threshold!r}")
+    return float(threshold)
 
 
 @dataclass

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 from ..errors import InputError
-from ..policy.features import FEATURE_NAMES, PolicyFeatureExtractor
+from ..policy.features import FEATURE_NAMES, PolicyFeatureExtractor, check_threshold
 from ..types import Decision, FrameObservation
 from .base import FIRST, Selector, keyframe, non_key
 
@@ -35,8 +35,7 @@ class LearnedConfig:
     runtime: Literal["onnx", "torch"] = "onnx"
 
     def __post_init__(self):
-        if not 0.0 <= self.threshold <= 1.0:
-            raise InputError(f"LearnedConfig: threshold must be in [0, 1], got {self.threshold}")
+        check_threshold(self.threshold, "LearnedConfig.threshold")
 
 
 class LearnedSelector(Selector):

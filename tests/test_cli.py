@@ -116,6 +116,24 @@ def test_synth_negative_seed_is_one_line(capsys, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("text, fragments", [
+    ("rig: {width: 0}\n", ("s.yaml.rig: width: expected an image width >= 8 pixels, got 0",)),
+    ("rig: {fx: -400.0}\n", ("s.yaml.rig: fx: expected a focal length > 0",)),
+    ("rig: {fps: .inf}\n", ("s.yaml.rig.fps: expected a finite number, got inf",)),
+    ("scene: {texture_px: 2}\n", ("s.yaml.scene: texture_px",)),
+    ("render: {noise_std: -0.1}\n", ("s.yaml.render: noise_std",)),
+    ("imu: {rate_hz: 0.0}\n", ("s.yaml.imu: rate_hz",)),
+    ("euroc: {duration_s: -1.0}\n", ("s.yaml.euroc: duration_s",)),
+    ("frames: 0\n", ("s.yaml: frames: expected a frame count >= 1",)),
+    ("rig: {fx: 1e-2}\nframes: 0\n", ("s.yaml: frames",)),  # 1e-2 is a number, so frames is the first error
+])
+def test_synth_config_out_of_range_is_one_line(capsys, tmp_path, text, fragments):
+    (tmp_path / "s.yaml").write_text(text)
+    code, _, err = run(capsys, "synth", tmp_path / "out", "--config", tmp_path / "s.yaml", "--quiet")
+    assert_one_line_error(code, err, *fragments)
+    assert not (tmp_path / "out").exists()
+
+
 def tiny_image_folder(path, n=3):
     import cv2
     import numpy as np

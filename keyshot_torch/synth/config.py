@@ -1,10 +1,22 @@
-"""Configuration of the synthetic world. Defaults live here and nowhere else."""
+"""Configuration of the synthetic world. Defaults live here and nowhere else.
+
+Each class checks its own ranges when built (:func:`_need`); what needs the scene (script item ids) or the
+data (a EuRoC ground-truth file) is checked when the world is generated.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Literal
 
 from ..config import Seed
+from ..errors import InputError
+
+
+def _need(config, checks: list[tuple[str, bool, str]]) -> None:
+    """Raise :class:`InputError` naming the first field whose check fails: ``(field, ok, expected)``."""
+    for name, ok, expected in checks:
+        if not ok:
+            raise InputError(f"{name}: expected {expected}, got {getattr(config, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -24,6 +36,13 @@ class RigConfig:
     # Body (IMU) -> cam0. "identity" (the camera is the body) or "euroc" (EuRoC cam0's T_BS).
     body_cam: Literal["identity", "euroc"] = "identity"
 
+    def __post_init__(self):
+        _need(self, [("width", self.width >= 8, "an image width >= 8 pixels"),
+                     ("height", self.height >= 8, "an image height >= 8 pixels"),
+                     ("fx", self.fx > 0, "a focal length > 0 pixels"), ("fy", self.fy > 0, "a focal length > 0 pixels"),
+                     ("baseline_m", self.baseline_m > 0, "a stereo baseline > 0 m"),
+                     ("fps", self.fps > 0, "a frame rate > 0")])
+
 
 @dataclass(frozen=True)
 class SceneConfig:
@@ -36,6 +55,14 @@ class SceneConfig:
     landmarks_per_m2: float = 40.0
     max_landmarks: int = 60000
 
+    def __post_init__(self):
+        _need(self, [("room_size_m", len(self.room_size_m) == 3 and min(self.room_size_m) > 0.5,
+                      "three room sizes > 0.5 m"),
+                     ("n_items", self.n_items >= 0, "a count >= 0"), ("n_boxes", self.n_boxes >= 0, "a count >= 0"),
+                     ("texture_px", self.texture_px >= 8, "a texture size >= 8 pixels"),
+                     ("landmarks_per_m2", self.landmarks_per_m2 > 0, "a density > 0"),
+                     ("max_landmarks", self.max_landmarks >= 1, "a count >= 1")])
+
 
 @dataclass(frozen=True)
 class RenderConfig:
@@ -45,6 +72,11 @@ class RenderConfig:
     noise_std: float = 0.01
     motion_blur_samples: int = 1
     exposure_jitter: float = 0.0
+
+    def __post_init__(self):
+        _need(self, [("noise_std", self.noise_std >= 0, "a standard deviation >= 0"),
+                     ("motion_blur_samples", self.motion_blur_samples >= 1, "a count >= 1"),
+                     ("exposure_jitter", self.exposure_jitter >= 0, "a value >= 0")])
 
 
 @dataclass(frozen=True)
@@ -62,6 +94,12 @@ class HandheldConfig:
     shake_deg: float = 0.6
     shake_m: float = 0.01
 
+    def __post_init__(self):
+        _need(self, [("orbit_radius_m", self.orbit_radius_m > 0, "a radius > 0 m"),
+                     ("camera_height_m", self.camera_height_m > 0, "a height > 0 m"),
+                     ("shake_deg", self.shake_deg >= 0, "an amplitude >= 0"),
+                     ("shake_m", self.shake_m >= 0, "an amplitude >= 0")])
+
 
 @dataclass(frozen=True)
 class EurocPlaybackConfig:
@@ -71,6 +109,11 @@ class EurocPlaybackConfig:
     start_s: float = 0.0
     duration_s: float = 60.0
     room_margin_m: float = 2.5
+
+    def __post_init__(self):
+        _need(self, [("start_s", self.start_s >= 0, "a time >= 0 s"),
+                     ("duration_s", self.duration_s > 0, "a duration > 0 s"),
+                     ("room_margin_m", self.room_margin_m >= 0, "a margin >= 0 m")])
 
 
 @dataclass(frozen=True)
@@ -83,6 +126,12 @@ class ImuSynthConfig:
     gyroscope_random_walk: float = 1.9393e-05
     accelerometer_noise_density: float = 2.0e-3
     accelerometer_random_walk: float = 3.0e-3
+
+    def __post_init__(self):
+        _need(self, [("rate_hz", self.rate_hz > 0, "a rate > 0")] + [
+            (name, getattr(self, name) >= 0, "a noise density >= 0")
+            for name in ("gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
+                         "accelerometer_random_walk")])
 
 
 @dataclass(frozen=True)
@@ -98,3 +147,6 @@ class SynthConfig:
     handheld: HandheldConfig = field(default_factory=HandheldConfig)
     euroc: EurocPlaybackConfig = field(default_factory=EurocPlaybackConfig)
     imu: ImuSynthConfig = field(default_factory=ImuSynthConfig)
+
+    def __post_init__(self):
+        _need(self, [("frames", self.frames is None or self.frames >= 1, "a frame count >= 1 or null")])

@@ -97,7 +97,8 @@ class Renderer:
         if camera.is_distorted:
             raise InputError(f"Renderer: camera.distortion must be zeros (ideal pinhole), got {camera.distortion}")
         if camera.width <= 0 or camera.height <= 0 or camera.fx <= 0 or camera.fy <= 0:
-            raise InputError(f"Renderer: expected positive image size and focal lengths, got {camera}")
+            raise InputError(f"Renderer: expected positive image size and focal lengths, got {camera.width}x"
+                             f"{camera.height} pixels, fx {camera.fx}, fy {camera.fy}")
         if config.motion_blur_samples < 1 or config.noise_std < 0 or config.exposure_jitter < 0:
             raise InputError(f"RenderConfig: motion_blur_samples >= 1, noise_std and exposure_jitter >= 0 "
                              f"expected, got {config}")

@@ -35,7 +35,7 @@ def _vec3(name: str, value) -> np.ndarray:
     array = np.array(value, dtype=float)
     _check_array(name, array, (3,))
     if not np.all(np.isfinite(array)):
-        raise ShapeError(f"{name}: expected finite values, got {array}")
+        raise ShapeError(f"{name}: expected finite values, got {array.tolist()}")
     array.flags.writeable = False
     return array
 

@@ -466,3 +466,32 @@ def test_unstaged_writer_writes_in_place_for_a_caller_that_stages(tmp_path):
         with EurocWriter(tmp_path / "other", staged=False) as writer:
             raise RuntimeError("boom")
     assert (tmp_path / "other" / "mav0").is_dir()  # the caller's staging cleans up, not the writer
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("rate_hz: 20", "rate_hz: 0", "'rate_hz': expected a rate > 0"),
+    ("rate_hz: 20", "rate_hz: .nan", "'rate_hz': expected a finite number"),
+    ("resolution: [752, 480]", "resolution: [752, 4800000]", "'resolution': expected \\[width, height\\]"),
+    ("intrinsics: [", "intrinsics: [-", "'intrinsics': expected focal lengths fx, fy > 0"),
+])
+def test_camera_yaml_values_that_make_no_sense(broken, old, new, message):
+    path = broken / "mav0" / "cam0" / "sensor.yaml"
+    assert old in path.read_text()
+    path.write_text(path.read_text().replace(old, new, 1))
+    with pytest.raises(FormatError, match=message) as info:
+        EurocSequence(broken)
+    assert info.value.path == path
+
+
+def test_imu_yaml_reads_exponents_and_refuses_negative_noise(broken):
+    from keyshot_torch.sources.euroc import read_imu_yaml
+
+    path = broken / "mav0" / "imu0" / "sensor.yaml"
+    text = path.read_text()
+    key = next(line.split(":")[0] for line in text.splitlines() if line.startswith("gyroscope_noise_density"))
+    lines = [f"{key}: 2e-4" if line.startswith(key) else line for line in text.splitlines()]
+    path.write_text("\n".join(lines) + "\n")
+    assert read_imu_yaml(path)[1]["gyroscope_noise_density"] == 2e-4
+    path.write_text("\n".join(f"{key}: -2e-4" if line.startswith(key) else line for line in lines) + "\n")
+    with pytest.raises(FormatError, match="'gyroscope_noise_density': expected a noise density >= 0"):
+        read_imu_yaml(path)

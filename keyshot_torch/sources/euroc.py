@@ -24,8 +24,7 @@ from typing import Iterator, Literal
 
 import cv2
 import numpy as np
-import yaml
-
+from ..config import YamlError, parse_yaml
 from ..errors import FormatError, InputError
 from ..types import Camera, Frame, ImuSamples, StereoFrame, StereoRig, Trajectory
 from . import csvio
@@ -38,12 +37,14 @@ GROUNDTRUTH_COLUMNS = ["p_RS_R_x", "p_RS_R_y", "p_RS_R_z", "q_RS_w", "q_RS_x", "
                        "v_RS_R_x", "v_RS_R_y", "v_RS_R_z", "b_w_RS_S_x", "b_w_RS_S_y", "b_w_RS_S_z",
                        "b_a_RS_S_x", "b_a_RS_S_y", "b_a_RS_S_z"]
 GROUNDTRUTH_DIR = "state_groundtruth_estimate0"
+MAX_IMAGE_SIDE = 65535
 
 
 # ----------------------------------------------------------------------------------------- sensor.yaml
 
 def read_sensor_yaml(path: str | Path) -> dict:
-    """A EuRoC sensor.yaml as a dict; the ``%YAML:1.0`` first line (which PyYAML rejects) is dropped."""
+    """A EuRoC sensor.yaml as a dict; the ``%YAML:1.0`` first line (which PyYAML rejects) is dropped, and numbers
+    are read as by the configs (:func:`keyshot_torch.config.parse_yaml`: ``1e-3`` is a number)."""
     path = Path(path)
     if not path.is_file():
         raise FormatError(path, "file not found; every EuRoC sensor folder needs a sensor.yaml")
@@ -54,11 +55,9 @@ def read_sensor_yaml(path: str | Path) -> dict:
     if lines and lines[0].startswith("%YAML"):
         lines[0] = ""  # keep the line numbers of the file in error messages
     try:
-        data = yaml.safe_load("\n".join(lines))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise FormatError(path, f"invalid YAML: {problem}", mark.line + 1 if mark else None) from None
+        data = parse_yaml("\n".join(lines))
+    except YamlError as exc:
+        raise FormatError(path, f"invalid YAML: {exc.problem}", exc.line) from None
     if not isinstance(data, dict):
         raise FormatError(path, f"expected a mapping of keys, got {type(data).__name__}")
     return data
@@ -71,7 +70,7 @@ def _value(data: dict, key: str, path: Path):
 
 
 def _as_number(value, key: str, path: Path) -> float:
-    # PyYAML (YAML 1.1) reads "1e-3" (no dot) as a string, so numeric strings are accepted too.
+    # A quoted number ("1.5") is accepted too.
     if isinstance(value, bool):
         raise FormatError(path, f"'{key}': expected a number, got {value!r}")
     try:
@@ -85,6 +84,13 @@ def _as_number(value, key: str, path: Path) -> float:
 
 def _number(data: dict, key: str, path: Path) -> float:
     return _as_number(_value(data, key, path), key, path)
+
+
+def _positive(data: dict, key: str, path: Path) -> float:
+    value = _number(data, key, path)
+    if value <= 0:
+        raise FormatError(path, f"'{key}': expected a rate > 0, got {value}")
+    return value
 
 
 def _numbers(data: dict, key: str, count: int, path: Path) -> list[float]:
@@ -124,19 +130,26 @@ def read_camera_yaml(path: str | Path) -> Camera:
             raise FormatError(path, f"'{key}': only '{expected}' is supported, got {data[key]!r}")
     resolution = _value(data, "resolution", path)
     if (not isinstance(resolution, list) or len(resolution) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in resolution)):
-        raise FormatError(path, f"'resolution': expected [width, height] positive integers, got {resolution!r}")
+            or not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_IMAGE_SIDE for v in resolution)):
+        raise FormatError(path, f"'resolution': expected [width, height], integers in 1..{MAX_IMAGE_SIDE}, "
+                                f"got {resolution!r}")
     fx, fy, cx, cy = _numbers(data, "intrinsics", 4, path)
+    if fx <= 0 or fy <= 0:
+        raise FormatError(path, f"'intrinsics': expected focal lengths fx, fy > 0, got {fx}, {fy}")
     distortion = tuple(_numbers(data, "distortion_coefficients", 4, path))
     return Camera(width=resolution[0], height=resolution[1], fx=fx, fy=fy, cx=cx, cy=cy,
-                  distortion=distortion, T_body_cam=_rigid(data, path), rate_hz=_number(data, "rate_hz", path))
+                  distortion=distortion, T_body_cam=_rigid(data, path), rate_hz=_positive(data, "rate_hz", path))
 
 
 def read_imu_yaml(path: str | Path) -> tuple[np.ndarray, dict]:
     """imu0/sensor.yaml as ``(T_body_imu (4, 4), noise)``; noise holds the four densities and ``rate_hz``."""
     path = Path(path)
     data = read_sensor_yaml(path)
-    noise = {key: _number(data, key, path) for key in IMU_NOISE_KEYS + ("rate_hz",)}
+    noise = {key: _number(data, key, path) for key in IMU_NOISE_KEYS}
+    negative = [key for key, value in noise.items() if value < 0]
+    if negative:
+        raise FormatError(path, f"'{negative[0]}': expected a noise density >= 0, got {noise[negative[0]]}")
+    noise["rate_hz"] = _positive(data, "rate_hz", path)
     return _rigid(data, path), noise
 
 

@@ -171,3 +171,20 @@ def test_set_overrides_are_yaml_values_on_dotted_keys():
             parse_overrides([bad])
     with pytest.raises(InputError, match="override seed.x: seed is not a mapping"):
         apply_overrides({"seed": 3}, {"seed.x": 1})
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"rig": {"width": 0}}, r"config\.rig: width: expected an image width >= 8 pixels, got 0"),
+    ({"rig": {"fy": 0.0}}, "rig: fy: expected a focal length > 0"),
+    ({"rig": {"baseline_m": -0.1}}, "rig: baseline_m"),
+    ({"scene": {"room_size_m": [9.0, 0.1, 3.0]}}, "scene: room_size_m"),
+    ({"scene": {"max_landmarks": 0}}, "scene: max_landmarks"),
+    ({"render": {"motion_blur_samples": 0}}, "render: motion_blur_samples"),
+    ({"handheld": {"orbit_radius_m": 0.0}}, "handheld: orbit_radius_m"),
+    ({"euroc": {"start_s": -1.0}}, "euroc: start_s"),
+    ({"imu": {"accelerometer_random_walk": -1e-3}}, "imu: accelerometer_random_walk"),
+    ({"frames": 0}, "frames: expected a frame count >= 1"),
+])
+def test_synth_config_ranges_are_checked_when_read(data, message):
+    with pytest.raises(InputError, match=message):
+        from_dict(SynthConfig, data)

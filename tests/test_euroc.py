@@ -495,3 +495,17 @@ def test_imu_yaml_reads_exponents_and_refuses_negative_noise(broken):
     path.write_text("\n".join(f"{key}: -2e-4" if line.startswith(key) else line for line in lines) + "\n")
     with pytest.raises(FormatError, match="'gyroscope_noise_density': expected a noise density >= 0"):
         read_imu_yaml(path)
+
+
+@pytest.mark.parametrize("stamp", ["1_403_715_273_262_142_976", "\u0661\u0664\u0660\u0663", "0x10", "9" * 50])
+def test_timestamps_are_ascii_integers(tmp_path, stamp):
+    from keyshot_torch.sources.euroc import read_image_index, read_imu_csv
+
+    path = tmp_path / "data.csv"
+    path.write_text(f"#timestamp [ns],filename\n{stamp},a.png\n", encoding="utf-8")
+    with pytest.raises(FormatError, match="timestamp") as info:
+        read_image_index(path)
+    assert info.value.line == 2
+    path.write_text(f"1,0,0,0,0,0,0\n2,0,0,0,1_0,0,0\n")
+    with pytest.raises(FormatError, match="a_RS_S_x: expected a number, got '1_0'"):
+        read_imu_csv(path)

@@ -7,6 +7,7 @@ headers start with ``#``). The helpers below turn fields into numbers, raising
 from __future__ import annotations
 
 import math
+import re
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
@@ -52,17 +53,25 @@ def _describe(least: int, most: int | None) -> str:
     return str(least) if least == most else f"{least} to {most}"
 
 
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+_NUMBER_CHARACTERS = re.compile(r"[0-9+\-.eEinfatyINFATY]+")
+
+
 def to_int(path: Path, line: int, text: str, field: str) -> int:
-    """An integer field (timestamps in ns); decimals and exponents are rejected."""
-    try:
-        return int(text)
-    except ValueError:
-        raise FormatError(path, f"{field}: expected an integer, got {text!r}", line) from None
+    """An integer field (timestamps in ns) of ASCII digits; decimals, exponents, ``1_000`` and other scripts' digits
+    are rejected."""
+    if not _INTEGER.fullmatch(text):
+        raise FormatError(path, f"{field}: expected an integer, got {text!r}", line)
+    if len(text) > 40:
+        raise FormatError(path, f"{field}: an integer of {len(text)} digits does not fit in int64", line)
+    return int(text)
 
 
 def to_float(path: Path, line: int, text: str, field: str) -> float:
-    """A finite float field."""
+    """A finite float field written with ASCII characters (no ``1_0``, no other scripts' digits)."""
     try:
+        if not _NUMBER_CHARACTERS.fullmatch(text):
+            raise ValueError(text)
         value = float(text)
     except ValueError:
         raise FormatError(path, f"{field}: expected a number, got {text!r}", line) from None

@@ -506,6 +506,6 @@ def test_timestamps_are_ascii_integers(tmp_path, stamp):
     with pytest.raises(FormatError, match="timestamp") as info:
         read_image_index(path)
     assert info.value.line == 2
-    path.write_text(f"1,0,0,0,0,0,0\n2,0,0,0,1_0,0,0\n")
+    path.write_text("1,0,0,0,0,0,0\n2,0,0,0,1_0,0,0\n")
     with pytest.raises(FormatError, match="a_RS_S_x: expected a number, got '1_0'"):
         read_imu_csv(path)

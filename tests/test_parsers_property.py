@@ -25,7 +25,7 @@ from keyshot_torch.errors import KeyshotError
 from keyshot_torch.odometry.config import OdometryConfig
 from keyshot_torch.reconstruction.config import ReconstructionConfig
 from keyshot_torch.selectors import SELECTORS
-from keyshot_torch.selectors.geometric import ImuConfig as ImuSelectorConfig
+from keyshot_torch.selectors.geometric import ImuTriggerConfig
 from keyshot_torch.sources.euroc import (read_camera_yaml, read_groundtruth_csv, read_image_index, read_imu_csv,
                                          read_imu_yaml)
 from keyshot_torch.sources.labels import read_labels
@@ -39,7 +39,7 @@ PROPERTY = settings(max_examples=80, deadline=None, suppress_health_check=[Healt
 WORK = Path(tempfile.mkdtemp(prefix="keyshot-property-"))
 
 CONFIG_CLASSES = sorted({SynthConfig, KeyShotConfig, AppearanceConfig, OdometryConfig, ReconstructionConfig,
-                         TrainConfig, FrontEndConfig, OracleConfig, ImuSelectorConfig,
+                         TrainConfig, FrontEndConfig, OracleConfig, ImuTriggerConfig,
                          *(config for _, config in SELECTORS.values())}, key=lambda c: c.__name__)
 
 

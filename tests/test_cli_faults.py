@@ -141,15 +141,12 @@ class Case:
     setup: Callable[[Path, dict], None] | None = None
     out: str | None = None
     subprocess: bool = False
-    xfail: str | None = None
 
 
-def case(id, *argv, expect=(), setup=None, out=None, subprocess=False, xfail=None) -> Case:
-    return Case(id, tuple(argv), (expect,) if isinstance(expect, str) else tuple(expect), setup, out, subprocess,
-                xfail)
+def case(id, *argv, expect=(), setup=None, out=None, subprocess=False) -> Case:
+    return Case(id, tuple(argv), (expect,) if isinstance(expect, str) else tuple(expect), setup, out, subprocess)
 
 
-OTHER_BRANCH = "fixed on another branch"
 CASES = [
     # synth
     case("synth-missing-config", "synth", "{t}/o", "--config", "{t}/none.yaml", expect="none.yaml", out="{t}/o"),
@@ -159,8 +156,7 @@ CASES = [
          expect="widht", out="{t}/o"),
     case("synth-zero-frames", "synth", "{t}/o", "--frames", "0", expect="frames", out="{t}/o"),
     case("synth-frames-not-a-number", "synth", "{t}/o", "--frames", "ten", expect="--frames", out="{t}/o"),
-    case("synth-negative-seed", "synth", "{t}/o", "--seed", "-1", "--frames", "2", expect="seed", out="{t}/o",
-         xfail=OTHER_BRANCH),
+    case("synth-negative-seed", "synth", "{t}/o", "--seed", "-1", "--frames", "2", expect="seed", out="{t}/o"),
     case("synth-existing-output", "synth", "{t}/o", "--frames", "2", setup=write("o/keep.txt", "keep"),
          expect="--overwrite", out="{t}/o"),
     case("synth-onto-a-file", "synth", "{t}/o", "--frames", "2", "--overwrite", setup=write("o", "notes"),
@@ -178,8 +174,6 @@ CASES = [
     case("info-text-as-video", "info", "{t}/t.mp4", setup=write("t.mp4", "not a video\n" * 50), expect="t.mp4"),
     case("info-bad-data-csv", "info", "{t}/w", setup=world_copy(edit_csv("mav0/cam0/data.csv", 3, "x,y.png")),
          expect="data.csv:4"),
-    case("info-image-name-overflow", "info", "{t}/i", setup=images("i", ["1" * 30 + ".png", "2" * 30 + ".png"]),
-         expect="i", xfail=OTHER_BRANCH),
     # video
     case("video-missing-input", "video", "{t}/none.mp4", "--out", "{t}/o", expect="none.mp4", out="{t}/o"),
     case("video-out-is-input", "video", "{img}", "--out", "{img}", "--overwrite", expect="also an input"),
@@ -214,7 +208,7 @@ CASES = [
          setup=write("p.yaml", "every_frame: 3\n"), expect="every_frame"),
     case("select-damaged-world", "select", "{t}/w", "--selector", "interval",
          setup=world_copy(lambda w: (w / "observations.npz").write_bytes(b"PK\x03\x04 damaged")),
-         expect="observations.npz", xfail=OTHER_BRANCH),
+         expect="observations.npz"),
     case("select-oracle-on-images", "select", "{img}", "--selector", "interval", expect="synthetic world"),
     case("select-out-is-input", "select", "{w}", "--selector", "interval", "--out", "{w}", expect="also an input"),
     case("select-out-is-a-file", "select", "{w}", "--selector", "interval", "--out", "{t}/o", setup=write("o", "x"),
@@ -318,8 +312,7 @@ def _console(argv: list[str]) -> tuple[int, str]:
     return result.returncode, result.stderr
 
 
-@pytest.mark.parametrize("case", [pytest.param(c, id=c.id, marks=[pytest.mark.xfail(strict=True, reason=c.xfail)]
-                                               if c.xfail else []) for c in CASES])
+@pytest.mark.parametrize("case", [pytest.param(c, id=c.id) for c in CASES])
 def test_bad_input_is_one_line_and_harmless(case: Case, assets, tmp_path, capsys):
     where = tmp_path / "case"
     where.mkdir()

@@ -84,13 +84,13 @@ def keyshot_pipeline(path: Path, config=None) -> int:
     the motion estimation in a second, the rest here."""
     from keyshot_torch.keyshot.video_run import keyshot_pipeline_for
     from keyshot_torch.sources.open import open_sequence, thinned
-    from keyshot_torch.stream import drive, opencv_threads, staged_frames
+    from keyshot_torch.stream import discard, drive, opencv_threads, staged_frames
 
     source = open_sequence(path)
     pipeline, prepare = keyshot_pipeline_for(source, config)
     with opencv_threads(1):
         pairs = staged_frames(thinned(source, pipeline.stride, pipeline.working_size), prepare=prepare)
-        run = drive((frame for _, frame in pairs), pipeline, each=lambda frame, events: None)
+        run = drive((frame for _, frame in pairs), pipeline, each=discard)
     pipeline.result()
     return run.items
 
@@ -111,7 +111,7 @@ def keyshot_analysis(path: Path) -> tuple[float, float, int]:
     from keyshot_torch.keyshot.video_run import keyshot_pipeline_for
     from keyshot_torch.keyshot.pipeline import to_working_gray
     from keyshot_torch.sources.open import open_sequence
-    from keyshot_torch.stream import drive, opencv_threads
+    from keyshot_torch.stream import discard, drive, opencv_threads
     from keyshot_torch.types import Frame
 
     source = open_sequence(path)
@@ -120,7 +120,7 @@ def keyshot_analysis(path: Path) -> tuple[float, float, int]:
     frames = [Frame(f.index, f.t_ns, to_working_gray(f.image, size)) for f in source]
     with opencv_threads(1):
         start, cpu_start = time.perf_counter(), time.process_time()
-        drive(frames, pipeline, each=lambda frame, events: None)
+        drive(frames, pipeline, each=discard)
         pipeline.result()
         seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     return seconds, cpu_seconds, len(frames)

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from keyshot_torch.stream import drive
+from keyshot_torch.stream import discard, drive
 from keyshot_torch.selectors import GeometricSelector  # noqa: E402
 from selector_worlds import ImuModel, make_sequence, orbit_path, prism_world  # noqa: E402
 
@@ -61,7 +61,7 @@ def selector_ms(frames: int, repeats: int) -> tuple[float, float]:
     for _ in range(repeats):
         selector.reset()
         start = time.perf_counter()
-        drive(observations, selector, each=lambda obs, decisions: None)
+        drive(observations, selector, each=discard)
         samples.append((time.perf_counter() - start) / frames * 1e3)
     return statistics.median(samples), float(np.mean([o.num_points for o in observations]))
 

@@ -128,6 +128,10 @@ def drive(items: Iterable, stage: Stage, *, each: Callable[[Any, list], None] | 
 _END = object()
 
 
+def discard(item, outputs) -> None:
+    """An ``each`` for :func:`drive` when the stage keeps what the caller needs (a result read after the loop)."""
+
+
 def close_iterator(iterator) -> None:
     """Close ``iterator`` when it can be closed (a generator, a prefetching thread, a video's decoder)."""
     close = getattr(iterator, "close", None)

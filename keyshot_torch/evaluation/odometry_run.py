@@ -38,7 +38,7 @@ from ..selectors import make_selector, sensor_params
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..sources.keyframes_csv import write_keyframes_csv
 from ..sources.trajectory_io import write_tum
-from ..stream import drive
+from ..stream import discard, drive
 from ..types import Trajectory
 from .ate import ErrorStats, associate, ate, fit_alignment, rpe, transform_trajectory
 from .plots import plot_trajectories
@@ -77,7 +77,7 @@ def run_odometry(sequence: EurocSequence, selector_name: str, selector_params: d
         raise InputError(f"{sequence.mav0}: mode 'stereo-inertial' needs imu0 (data.csv and sensor.yaml)")
     odometry = StereoOdometry(sequence.rig, selector, config, imu=imu, gravity_samples=gravity)
     total = len(sequence) if stop is None else min(stop, len(sequence))
-    drive(sequence.stereo_frames(0, stop, gray=True), odometry, each=lambda frame, observations: None,
+    drive(sequence.stereo_frames(0, stop, gray=True), odometry, each=discard,
           progress=progress, desc=f"odometry {selector_name} {config.mode}", total=total)
     result = odometry.result()
     return result, params

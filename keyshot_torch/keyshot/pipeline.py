@@ -56,7 +56,7 @@ import numpy as np
 
 from ..config import to_dict
 from ..errors import InputError, ShapeError
-from ..stream import drive
+from ..stream import discard, drive
 from ..types import Frame
 from ..appearance.cell_histograms import CellHistograms
 from .config import KeyShotConfig
@@ -467,10 +467,6 @@ def run_keyshot(source: Iterable[Frame] | str | Path, config: KeyShotConfig | No
         source = open_sequence(source)
     pipeline = pipeline_for(source, config)
     total = len(source) if hasattr(source, "__len__") else None
-    drive(thinned(source, pipeline.stride, pipeline.working_size), pipeline, each=_ignore, limit=limit,
+    drive(thinned(source, pipeline.stride, pipeline.working_size), pipeline, each=discard, limit=limit,
           progress=progress, desc="key-shots", total=total)
     return pipeline.result()
-
-
-def _ignore(item, outputs) -> None:
-    """Outputs a caller does not look at (the pipeline keeps its whole result)."""

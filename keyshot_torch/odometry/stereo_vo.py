@@ -50,7 +50,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..selectors.base import Selector
-from ..stream import drive
+from ..stream import discard, drive
 from ..tracking.frontend import FrontEndConfig, StereoFrontEnd
 from ..types import Decision, FrameObservation, ImuSamples, MapCounts, StereoFrame, StereoRig, Trajectory
 from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdjustment, concatenate_imu,
@@ -206,7 +206,7 @@ class StereoOdometry:
 
     def run(self, frames: Iterable[StereoFrame], progress: bool = False, total: int | None = None) -> OdometryResult:
         """Every frame through the frame loop (:func:`~keyshot_torch.stream.drive`), then the result."""
-        drive(frames, self, each=_ignore, progress=progress, total=total, desc="odometry")
+        drive(frames, self, each=discard, progress=progress, total=total, desc="odometry")
         return self.result()
 
     def process(self, frame: StereoFrame) -> list[FrameObservation]:
@@ -476,7 +476,3 @@ class StereoOdometry:
                     self._relative[row] = T_neighbour_world @ (T_world_culled @ self._relative[row])
             del self._keyframe_pose[item.index]
         return culled
-
-
-def _ignore(item, outputs) -> None:
-    """The observations a caller of :meth:`StereoOdometry.run` does not look at (the result holds the poses)."""

@@ -67,19 +67,29 @@ class ExactFrontEnd:
 
     def process(self, frame: StereoFrame, T_world_cam: np.ndarray) -> FrameObservation:
         self.given_poses.append(T_world_cam)
-        T_cam_world = np.linalg.inv(_true_body_pose(frame.index) @ T_BODY_CAM0)
-        p = self.points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
-        c = self.camera
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.column_stack([c.fx * p[:, 0] / p[:, 2] + c.cx, c.fy * p[:, 1] / p[:, 2] + c.cy])
-        seen = np.flatnonzero((p[:, 2] > 0.5) & (uv[:, 0] > 0) & (uv[:, 0] < c.width) & (uv[:, 1] > 0)
-                               & (uv[:, 1] < c.height))
+        seen, uv, depth_m = project_visible(self.points_world, _true_body_pose(frame.index) @ T_BODY_CAM0,
+                                            self.camera)
         lost = self.lost_at is not None and frame.index >= self.lost_at
         ids = seen.astype(np.int64) + (10_000 if lost else 0)
-        depth = np.full(len(seen), np.nan) if frame.index in self.no_depth else p[seen, 2]
+        depth = np.full(len(seen), np.nan) if frame.index in self.no_depth else depth_m
         normals = np.tile([0.0, 0.0, -1.0], (len(seen), 1)) if self.normals else None
-        return FrameObservation(frame.index, frame.t_ns, (c.width, c.height), ids, uv[seen], self.points_world[seen],
-                                normals, depth, None, frame.imu, BASELINE)
+        size = (self.camera.width, self.camera.height)
+        return FrameObservation(frame.index, frame.t_ns, size, ids, uv, self.points_world[seen], normals, depth, None,
+                                frame.imu, BASELINE)
+
+
+def project_visible(points_world: np.ndarray, T_world_cam: np.ndarray, camera: Camera
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points in front of the camera (z > 0.5 m) that land inside its image: their indices ``(K,)``, pixels
+    ``(K, 2)`` and z-depths ``(K,)``."""
+    T_cam_world = np.linalg.inv(T_world_cam)
+    p = points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    c = camera
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.column_stack([c.fx * p[:, 0] / p[:, 2] + c.cx, c.fy * p[:, 1] / p[:, 2] + c.cy])
+    seen = np.flatnonzero((p[:, 2] > 0.5) & (uv[:, 0] > 0) & (uv[:, 0] < c.width) & (uv[:, 1] > 0)
+                          & (uv[:, 1] < c.height))
+    return seen, uv[seen], p[seen, 2]
 
 
 def _frames(n: int):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from test_odometry import BASELINE, DT_NS, T_BODY_CAM0, _rig
+from test_odometry import BASELINE, DT_NS, T_BODY_CAM0, _rig, project_visible
 from keyshot_torch.geometry import so3_exp
 from keyshot_torch.odometry import OdometryConfig, StereoOdometry
 from keyshot_torch.odometry.map import KeyframeMap
@@ -41,15 +41,10 @@ class PanFrontEnd:
         self.points_world = directions * r[:, None] + axis_offset[:, None] * np.array([1.0, 0.0, 0.0])
 
     def process(self, frame: StereoFrame, T_world_cam: np.ndarray) -> FrameObservation:
-        T_cam_world = np.linalg.inv(_pan_pose(frame.index) @ T_BODY_CAM0)
-        p = self.points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+        seen, uv, depth_m = project_visible(self.points_world, _pan_pose(frame.index) @ T_BODY_CAM0, self.camera)
         c = self.camera
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.column_stack([c.fx * p[:, 0] / p[:, 2] + c.cx, c.fy * p[:, 1] / p[:, 2] + c.cy])
-        seen = np.flatnonzero((p[:, 2] > 0.5) & (uv[:, 0] > 0) & (uv[:, 0] < c.width) & (uv[:, 1] > 0)
-                              & (uv[:, 1] < c.height))
-        return FrameObservation(frame.index, frame.t_ns, (c.width, c.height), seen.astype(np.int64), uv[seen],
-                                depth_m=p[seen, 2], imu=frame.imu, baseline_m=BASELINE)
+        return FrameObservation(frame.index, frame.t_ns, (c.width, c.height), seen.astype(np.int64), uv,
+                                depth_m=depth_m, imu=frame.imu, baseline_m=BASELINE)
 
 
 def _frames(n: int):

@@ -79,6 +79,12 @@ def project_path(path: str | Path, config_path: str | Path | None = None) -> Pat
     return None
 
 
+def require(config: Any, ok: bool, field: str, expected: str) -> None:
+    """A config's range check: unless ``ok``, raise :class:`InputError` ``"ClassName.field: expected ..., got ..."``."""
+    if not ok:
+        raise InputError(f"{type(config).__name__}.{field}: expected {expected}, got {getattr(config, field)!r}")
+
+
 def from_dict(cls: type[C], data: dict | None, *, where: str = "config") -> C:
     """Build dataclass ``cls`` from a mapping; unknown keys raise :class:`InputError` naming them."""
     if data is None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from ..errors import InputError
+from ..config import require
 
 
 @dataclass(frozen=True)
@@ -64,23 +64,19 @@ class AppearanceConfig:
     max_scale_change: float = 1.5
 
     def __post_init__(self):
-        def need(ok: bool, field: str, expected: str) -> None:
-            if not ok:
-                raise InputError(f"AppearanceConfig.{field}: expected {expected}, got {getattr(self, field)!r}")
-
-        need(len(self.working_size) == 2 and min(self.working_size) > 0, "working_size",
-             "(width, height) > 0")
-        need(len(self.grid) == 2 and min(self.grid) > 0, "grid", "(columns, rows) > 0")
-        need(self.grid[0] <= self.working_size[0] and self.grid[1] <= self.working_size[1], "grid",
-             f"at most one cell per pixel of working_size {self.working_size}")
-        need(self.bins >= 2, "bins", "an integer >= 2")
-        need(0.0 <= self.kernel_width <= 1.0, "kernel_width", "a value in [0, 1]")
-        need(self.motion_model in ("similarity", "affine", "none"), "motion_model",
-             "'similarity', 'affine' or 'none'")
-        need(self.robust_method in ("ransac", "lmeds"), "robust_method", "'ransac' or 'lmeds'")
-        need(0.0 < self.lowres_factor <= 1.0, "lowres_factor", "a value in (0, 1]")
-        need(self.max_features >= self.min_features, "max_features", "at least min_features")
-        need(self.min_inliers >= 2, "min_inliers", "an integer >= 2")
-        need(self.ransac_threshold_px > 0, "ransac_threshold_px", "a positive number")
-        need(self.confidence_inliers > 0, "confidence_inliers", "a positive number")
-        need(self.max_scale_change > 1.0, "max_scale_change", "a number > 1")
+        require(self, len(self.working_size) == 2 and min(self.working_size) > 0, "working_size",
+                "(width, height) > 0")
+        require(self, len(self.grid) == 2 and min(self.grid) > 0, "grid", "(columns, rows) > 0")
+        require(self, self.grid[0] <= self.working_size[0] and self.grid[1] <= self.working_size[1], "grid",
+                f"at most one cell per pixel of working_size {self.working_size}")
+        require(self, self.bins >= 2, "bins", "an integer >= 2")
+        require(self, 0.0 <= self.kernel_width <= 1.0, "kernel_width", "a value in [0, 1]")
+        require(self, self.motion_model in ("similarity", "affine", "none"), "motion_model",
+                "'similarity', 'affine' or 'none'")
+        require(self, self.robust_method in ("ransac", "lmeds"), "robust_method", "'ransac' or 'lmeds'")
+        require(self, 0.0 < self.lowres_factor <= 1.0, "lowres_factor", "a value in (0, 1]")
+        require(self, self.max_features >= self.min_features, "max_features", "at least min_features")
+        require(self, self.min_inliers >= 2, "min_inliers", "an integer >= 2")
+        require(self, self.ransac_threshold_px > 0, "ransac_threshold_px", "a positive number")
+        require(self, self.confidence_inliers > 0, "confidence_inliers", "a positive number")
+        require(self, self.max_scale_change > 1.0, "max_scale_change", "a number > 1")

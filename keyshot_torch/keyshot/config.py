@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ..config import Seed
+from ..config import Seed, require
 from ..errors import InputError
 from ..appearance.config import AppearanceConfig
 
@@ -112,41 +112,39 @@ class KeyShotConfig:
     revisit_release: float = 0.1
 
     def __post_init__(self):
-        def need(ok: bool, name: str, expected: str) -> None:
-            if not ok:
-                raise InputError(f"KeyShotConfig.{name}: expected {expected}, got {getattr(self, name)!r}")
-
-        need(isinstance(self.appearance, AppearanceConfig), "appearance", "an AppearanceConfig")
-        need(self.fps is None or (math.isfinite(self.fps) and self.fps > 0), "fps", "None or a rate > 0")
-        need(self.analysis_rate_hz is None or (math.isfinite(self.analysis_rate_hz) and self.analysis_rate_hz > 0),
-             "analysis_rate_hz", "None or a rate > 0")
-        need(self.delta_s > 0, "delta_s", "a duration > 0")
-        need(0 < self.sigma_fraction <= 1, "sigma_fraction", "a value in (0, 1]")
-        need(0 <= self.mask_threshold < 1, "mask_threshold", "a value in [0, 1)")
-        need(0 <= self.track_break <= 1, "track_break", "a value in [0, 1]")
-        need(self.boundary_smoothing_s >= 0, "boundary_smoothing_s", "a duration >= 0")
-        need(self.boundary_window_s > 0, "boundary_window_s", "a duration > 0")
-        need(0 < self.boundary_depth <= 1, "boundary_depth", "a value in (0, 1]")
-        need(self.boundary_depth_both is None or 0 < self.boundary_depth_both <= self.boundary_depth,
-             "boundary_depth_both", "None or a value in (0, boundary_depth]")
-        need(self.boundary_floor is None or 0 <= self.boundary_floor < 1, "boundary_floor", "None or a value in [0, 1)")
-        need(self.peak_smoothing_s >= 0, "peak_smoothing_s", "a duration >= 0")
-        need(self.peak_window_s > 0, "peak_window_s", "a duration > 0")
-        need(self.max_gap_s is None or self.max_gap_s > 0, "max_gap_s", "None or a duration > 0")
-        need(len(self.scene_grid) == 2 and min(self.scene_grid) > 0, "scene_grid", "(columns, rows) > 0")
-        need(self.scene_grid[0] <= self.appearance.working_size[0]
-             and self.scene_grid[1] <= self.appearance.working_size[1], "scene_grid",
-             f"at most one cell per pixel of working_size {self.appearance.working_size}")
-        need(self.scene_bins >= 2, "scene_bins", "an integer >= 2")
-        need(0 <= self.alpha < 1, "alpha", "a value in [0, 1)")
-        need(self.alpha_fps > 0, "alpha_fps", "a rate > 0")
-        need(self.key_model_after_s >= 0, "key_model_after_s", "a duration >= 0")
-        need(0 <= self.key_model_stability <= 1, "key_model_stability", "a value in [0, 1]")
+        require(self, isinstance(self.appearance, AppearanceConfig), "appearance", "an AppearanceConfig")
+        require(self, self.fps is None or (math.isfinite(self.fps) and self.fps > 0), "fps", "None or a rate > 0")
+        require(self, self.analysis_rate_hz is None
+                or (math.isfinite(self.analysis_rate_hz) and self.analysis_rate_hz > 0),
+                "analysis_rate_hz", "None or a rate > 0")
+        require(self, self.delta_s > 0, "delta_s", "a duration > 0")
+        require(self, 0 < self.sigma_fraction <= 1, "sigma_fraction", "a value in (0, 1]")
+        require(self, 0 <= self.mask_threshold < 1, "mask_threshold", "a value in [0, 1)")
+        require(self, 0 <= self.track_break <= 1, "track_break", "a value in [0, 1]")
+        require(self, self.boundary_smoothing_s >= 0, "boundary_smoothing_s", "a duration >= 0")
+        require(self, self.boundary_window_s > 0, "boundary_window_s", "a duration > 0")
+        require(self, 0 < self.boundary_depth <= 1, "boundary_depth", "a value in (0, 1]")
+        require(self, self.boundary_depth_both is None or 0 < self.boundary_depth_both <= self.boundary_depth,
+                "boundary_depth_both", "None or a value in (0, boundary_depth]")
+        require(self, self.boundary_floor is None or 0 <= self.boundary_floor < 1, "boundary_floor",
+                "None or a value in [0, 1)")
+        require(self, self.peak_smoothing_s >= 0, "peak_smoothing_s", "a duration >= 0")
+        require(self, self.peak_window_s > 0, "peak_window_s", "a duration > 0")
+        require(self, self.max_gap_s is None or self.max_gap_s > 0, "max_gap_s", "None or a duration > 0")
+        require(self, len(self.scene_grid) == 2 and min(self.scene_grid) > 0, "scene_grid", "(columns, rows) > 0")
+        require(self, self.scene_grid[0] <= self.appearance.working_size[0]
+                and self.scene_grid[1] <= self.appearance.working_size[1], "scene_grid",
+                f"at most one cell per pixel of working_size {self.appearance.working_size}")
+        require(self, self.scene_bins >= 2, "scene_bins", "an integer >= 2")
+        require(self, 0 <= self.alpha < 1, "alpha", "a value in [0, 1)")
+        require(self, self.alpha_fps > 0, "alpha_fps", "a rate > 0")
+        require(self, self.key_model_after_s >= 0, "key_model_after_s", "a duration >= 0")
+        require(self, 0 <= self.key_model_stability <= 1, "key_model_stability", "a value in [0, 1]")
         for name in ("key_model_threshold", "revisit_threshold", "revisit_leave_threshold"):
-            need(0 < getattr(self, name) <= 1, name, "a value in (0, 1]")
-        need(self.revisit_exclude_s >= 0, "revisit_exclude_s", "a duration >= 0")
-        need(0 <= self.revisit_release < self.revisit_threshold, "revisit_release",
-             "a value in [0, revisit_threshold)")
+            require(self, 0 < getattr(self, name) <= 1, name, "a value in (0, 1]")
+        require(self, self.revisit_exclude_s >= 0, "revisit_exclude_s", "a duration >= 0")
+        require(self, 0 <= self.revisit_release < self.revisit_threshold, "revisit_release",
+                "a value in [0, revisit_threshold)")
 
     def rate(self, fps: float | None = None) -> float:
         """The frame rate in use: ``fps`` if given, else ``self.fps``, else :data:`DEFAULT_FPS`."""

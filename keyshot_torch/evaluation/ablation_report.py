@@ -161,14 +161,19 @@ def slam_markdown(rows: list[dict], title: str, baseline: str | None, seeds: int
         parts.append(f"## {name}\n\n" + _md_table(header, lines)
                      + _missing_note(missing, len(variants), len(columns), seeds))
     if baseline is not None:
-        metrics = ("ate_rmse_m", "keyframes")
-        change_lines = [[c["variant"], c["mode"], *(_signed(c[f"{m}_change_pct"]) for m in metrics), str(c["pairs"])]
-                        for c in relative_changes(rows, baseline, metrics)]
-        parts.append(f"## Change against {baseline} (ratio of means over the cells both finished)\n\n"
-                     + _md_table(["selector", "mode", "ATE", "key-frames", "pairs"], change_lines, 2)
-                     + f"\n{PAPER_NOTE} Processing times: `timing.md`.\n")
+        parts.append(_change_section(rows, baseline, {"ate_rmse_m": "ATE", "keyframes": "key-frames"},
+                                     f"{PAPER_NOTE} Processing times: `timing.md`."))
     parts.append(_failures(failed))
     return "\n".join(parts)
+
+
+def _change_section(rows: list[dict], baseline: str, metrics: dict[str, str], note: str) -> str:
+    """The "Change against the baseline" section: per variant and mode, each metric's change (``metrics``: key ->
+    column name) and the number of cell pairs behind it."""
+    lines = [[c["variant"], c["mode"], *(_signed(c[f"{m}_change_pct"]) for m in metrics), str(c["pairs"])]
+             for c in relative_changes(rows, baseline, tuple(metrics))]
+    return (f"## Change against {baseline} (ratio of means over the cells both finished)\n\n"
+            + _md_table(["selector", "mode", *metrics.values(), "pairs"], lines, 2) + f"\n{note}\n")
 
 
 def slam_timing_markdown(rows: list[dict], title: str, baseline: str | None) -> str:
@@ -188,12 +193,8 @@ def slam_timing_markdown(rows: list[dict], title: str, baseline: str | None) -> 
              "## Processing time [ms per frame] (mean over sequences and seeds; total = front end + selector "
              "+ back end)\n\n" + _md_table(time_header, time_lines)]
     if baseline is not None:
-        metrics = ("selector_ms_per_frame", "total_ms_per_frame")
-        change_lines = [[c["variant"], c["mode"], *(_signed(c[f"{m}_change_pct"]) for m in metrics), str(c["pairs"])]
-                        for c in relative_changes(rows, baseline, metrics)]
-        parts.append(f"## Change against {baseline} (ratio of means over the cells both finished)\n\n"
-                     + _md_table(["selector", "mode", "selector time", "total time", "pairs"], change_lines, 2)
-                     + f"\n{PAPER_NOTE}\n")
+        parts.append(_change_section(rows, baseline, {"selector_ms_per_frame": "selector time",
+                                                      "total_ms_per_frame": "total time"}, PAPER_NOTE))
     return "\n".join(parts)
 
 

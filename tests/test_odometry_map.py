@@ -93,7 +93,8 @@ def test_a_frame_out_of_its_last_keyframe_view_is_tracked_on_older_keyframes(bac
     assert np.abs(result.T_world_body[:, :3, :3] - truth[:, :3, :3]).max() < 1e-5
     culled = odometry.map.points_culled  # key-frame 0's points that key-frame 5 did not see, at key-frame 10
     assert result.map_stats == {"keyframes_inserted": 3, "keyframes_culled": 0, "keyframes_alive": 3,
-                                "map_points": len(odometry.map), "map_points_culled": culled} and culled > 0
+                                "map_points": len(odometry.map), "map_points_culled": culled,
+                                "observations_erased": 0} and culled > 0
     # Frame 20 sees nothing of key-frame 10: its reference is an older key-frame, reached through the map.
     record = odometry._recent[20]
     assert record.reference in (0, 5) and record.tracked.sum() > 150

@@ -49,7 +49,11 @@ class OdometryConfig:
     adjustment: "covisibility" (:mod:`.covisibility_ba`, ORB-SLAM3's ``LocalBundleAdjustment``: the new
     key-frame and its ``covisibility_ba_keyframes`` best covisible key-frames with their map points, the other
     key-frames seeing those points held fixed) or "window" (the last ``window_keyframes`` key-frames below).
-    In stereo-inertial mode the window bundle adjustment stays (its IMU factors chain consecutive key-frames).
+    In stereo-inertial mode "covisibility" is :mod:`.inertial_covisibility_ba` (ORB-SLAM3's ``LocalInertialBA``:
+    the last ``window_keyframes`` key-frames tied by IMU factors, the other key-frames seeing their points held
+    fixed). Both covisibility bundle adjustments run an outlier pass (``ba_outlier_pass``): observations above
+    chi-square ``ba_outlier_chi2`` after a first optimisation are left out of a second one and erased from the
+    map.
     ``cull_keyframes`` (local-map tracking) runs ORB-SLAM3's ``KeyFrameCulling`` after each key-frame
     (:mod:`.keyframe_culling`): a covisible key-frame of the new one, not the first, is removed when at least
     ``cull_redundant_ratio`` of its close map points (depth at most ``cull_close_baselines`` baselines) are seen
@@ -118,6 +122,8 @@ class OdometryConfig:
     pixel_sigma: float = 1.0
     huber_k: float = 1.345
     ba_iterations: int = 10
+    ba_outlier_pass: bool = True
+    ba_outlier_chi2: float = 7.815
     anchor_sigma_rad: float = 1e-4
     anchor_sigma_m: float = 1e-4
     gravity_m_s2: float = 9.81
@@ -171,7 +177,7 @@ class OdometryConfig:
                   ("min_landmark_keyframes", self.min_landmark_keyframes >= 2),
                   ("max_landmarks", self.max_landmarks >= 3),
                   ("pixel_sigma", self.pixel_sigma > 0), ("huber_k", self.huber_k > 0),
-                  ("ba_iterations", self.ba_iterations >= 1),
+                  ("ba_iterations", self.ba_iterations >= 1), ("ba_outlier_chi2", self.ba_outlier_chi2 > 0),
                   ("anchor_sigma_rad", self.anchor_sigma_rad > 0), ("anchor_sigma_m", self.anchor_sigma_m > 0),
                   ("gravity_m_s2", self.gravity_m_s2 > 0), ("gravity_init_s", self.gravity_init_s > 0),
                   ("tilt_sigma_rad", self.tilt_sigma_rad > 0), ("velocity_sigma_m_s", self.velocity_sigma_m_s > 0),

@@ -86,6 +86,7 @@ class KeyframeMap:
         self.inserted = 0
         self.culled = 0
         self.points_culled = 0
+        self.observations_erased = 0
         self._recent: list[int] = []  # ids of recently created points, oldest first
 
     def __len__(self) -> int:
@@ -174,6 +175,25 @@ class KeyframeMap:
             self.keyframes[a].point_ids.discard(pid)
             for b in observers[k + 1:]:
                 self._link(a, b, -1)
+
+    def erase_observation(self, pid: int, index: int) -> None:
+        """Remove the observation of map point ``pid`` in key-frame ``index`` (a bundle adjustment's outlier,
+        ``EraseMapPointMatch`` and ``EraseObservation``); a point left with no observation goes."""
+        point = self.points.get(pid)
+        if point is None or index not in point.observations:
+            return
+        keyframe = self.keyframes[index]
+        if point.anchor == index and point.position_world is None:
+            point.position_world = self._position_from(keyframe, point.p_anchor_rect)
+        point.num_observations -= _weight(point.observations.pop(index))
+        keyframe.point_ids.discard(pid)
+        for other in point.observations:
+            self._link(index, other, -1)
+        self.observations_erased += 1
+        if not point.observations:
+            del self.points[pid]
+        else:
+            self.update_geometry([pid])
 
     def erase_keyframe(self, index: int) -> None:
         """Remove a key-frame and its observations; points left with no observation go too."""

@@ -57,6 +57,7 @@ from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdju
                       gravity_aligned_rotation)
 from .config import OdometryConfig
 from .covisibility_ba import CovisibilityBundleAdjustment
+from .inertial_covisibility_ba import InertialCovisibilityBundleAdjustment
 from .keyframe_culling import CulledKeyframe, cull_keyframes
 from .local_tracking import LocalMapTrack, track_local_map
 from .map import KeyframeMap
@@ -107,7 +108,8 @@ class OdometryResult:
         seconds: total time spent in ``front_end``, ``tracking`` (prediction and the frame's pose),
             ``selector`` and ``local_mapping`` (key-frame motion, map insertion and bundle adjustment).
         map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` of the
-            map at the end and ``map_points_culled`` over the run.
+            map at the end, ``map_points_culled`` (recent-point culling) and ``observations_erased`` (the
+            bundle adjustment's outliers) over the run.
     """
 
     t_ns: np.ndarray
@@ -179,7 +181,10 @@ class StereoOdometry:
         self.map = KeyframeMap(self.camera, self.baseline_m, config.min_depth_m, config.max_depth_m,
                                config.min_covisible, config.distance_range_ratio)
         on_map = config.tracking == "local-map"  # the local-mapping path
-        if config.back_end == "local-ba" and on_map and not config.inertial and config.local_ba == "covisibility":
+        covisibility = config.back_end == "local-ba" and on_map and config.local_ba == "covisibility"
+        if covisibility and config.inertial:
+            self.back_end = InertialCovisibilityBundleAdjustment(self.map, self.T_body_rect, config, self.imu_model)
+        elif covisibility:
             self.back_end = CovisibilityBundleAdjustment(self.map, self.T_body_rect, config)
         elif config.back_end == "local-ba":
             self.back_end = LocalBundleAdjustment(self.camera, self.baseline_m, self.T_body_rect, config,
@@ -269,7 +274,7 @@ class StereoOdometry:
         keyframes = [self._keyframes[i] for i in sorted(self._keyframes)]
         stats = {"keyframes_inserted": self.map.inserted, "keyframes_culled": self.map.culled,
                  "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map),
-                 "map_points_culled": self.map.points_culled}
+                 "map_points_culled": self.map.points_culled, "observations_erased": self.map.observations_erased}
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
                               dict(self.seconds), stats)
 
@@ -291,7 +296,7 @@ class StereoOdometry:
 
     def _predict(self, t_ns: int) -> tuple[np.ndarray, str]:
         """The pose guess of a new frame: IMU propagation when available, else constant velocity."""
-        if self.imu_model is not None:  # stereo-inertial: the back end is a LocalBundleAdjustment
+        if self.imu_model is not None:  # stereo-inertial: the back end predicts by the IMU
             T = self.back_end.predict(self._imu, t_ns)
             if T is not None:
                 return T, "imu"

@@ -1,0 +1,100 @@
+"""Stereo-inertial local mapping on the map: the inertial covisibility bundle adjustment, its outlier pass,
+the IMU chain through key-frame culling, and the IMU gaps."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from test_odometry import DT_NS, ExactFrontEnd, _position_errors, _rig, _true_body_pose
+from test_odometry_local_mapping import _build, _points
+from test_odometry_map import AtFrames, _pose
+from keyshot_torch.odometry import OdometryConfig, StereoOdometry
+from keyshot_torch.odometry.backend import ImuModel
+from keyshot_torch.odometry.covisibility_ba import CovisibilityBundleAdjustment
+from keyshot_torch.odometry.inertial_covisibility_ba import InertialCovisibilityBundleAdjustment
+from keyshot_torch.types import ImuSamples, StereoFrame
+
+T0_NS = 1_000_000_000
+IMU_DT_NS = 5_000_000  # 200 Hz
+NOISE = {"gyroscope_noise_density": 1.7e-4, "accelerometer_noise_density": 2.0e-3,
+         "gyroscope_random_walk": 1.9e-5, "accelerometer_random_walk": 3.0e-3}
+TRUE_VELOCITY = np.array([0.04, 0.01, 0.005]) / (DT_NS * 1e-9)  # _true_body_pose's, in the world frame
+
+
+def _imu_model() -> ImuModel:
+    return ImuModel(np.eye(4), NOISE)
+
+
+def _imu_frames(n: int, gap: tuple[int, int] | None = None) -> list[StereoFrame]:
+    """Frames of ``_true_body_pose`` with its exact IMU (body = IMU frame, z up: yaw rate 0.2 rad/s, constant
+    world velocity, so the specific force is gravity's); ``gap=(a, b)``: no sample between frames a and b."""
+    t = np.arange(T0_NS - 200_000_000, T0_NS + n * DT_NS + 1, IMU_DT_NS, dtype=np.int64)
+    if gap is not None:
+        t = t[(t <= T0_NS + gap[0] * DT_NS) | (t > T0_NS + gap[1] * DT_NS)]
+    samples = ImuSamples(t, np.tile([0.0, 0.0, 0.01 / (DT_NS * 1e-9)], (len(t), 1)), np.tile([0.0, 0.0, 9.81], (len(t), 1)))
+    blank = np.zeros((2, 2), np.uint8)
+    frames = []
+    for i in range(n):
+        start = t[0] - 1 if i == 0 else T0_NS + (i - 1) * DT_NS
+        frames.append(StereoFrame(i, T0_NS + i * DT_NS, blank, blank, samples.between(start, T0_NS + i * DT_NS)))
+    return frames
+
+
+def _inertial_config(**changes) -> OdometryConfig:
+    return OdometryConfig(mode="stereo-inertial", tracking="local-map", **changes)
+
+
+def _assert_imu_chain(window, frames) -> None:
+    """Each window key-frame carries exactly the IMU samples since the window key-frame before it."""
+    every = np.concatenate([f.imu.t_ns for f in frames])
+    for previous, kf in zip(window[:-1], window[1:]):
+        expected = every[(every > previous.t_ns) & (every <= kf.t_ns)]
+        assert kf.imu.t_ns.tolist() == expected.tolist()
+
+
+def test_the_inertial_covisibility_ba_recovers_pose_velocity_and_bias():
+    n = 40
+    odometry = StereoOdometry(_rig(), AtFrames(set(range(3, n, 3))), _inertial_config(), imu=_imu_model(),
+                              front_end=ExactFrontEnd())
+    assert isinstance(odometry.back_end, InertialCovisibilityBundleAdjustment)
+    frames = _imu_frames(n)
+    result = odometry.run(frames)
+    assert not result.failures and len(result.keyframes) == 14
+    assert _position_errors(result).max() < 2e-3
+    window = odometry.back_end.keyframes
+    # Culled key-frames (0.3 s between neighbours) left the window: it is the newest alive key-frames.
+    assert result.map_stats["keyframes_culled"] >= 1 and 4 <= len(window) <= 8
+    assert [kf.index for kf in window] == sorted(odometry.map.keyframes)[-len(window):]
+    _assert_imu_chain(window, frames)
+    for kf in window:  # R_world_body v_body: the world velocity
+        assert np.abs(kf.velocity - TRUE_VELOCITY).max() < 0.02
+        assert np.abs(kf.bias).max() < 0.02
+    # The IMU predicts the next frame: after the run it is the constant-velocity truth one frame ahead.
+    predicted = odometry.back_end.predict(_imu_frames(n + 1)[-1].imu, T0_NS + n * DT_NS)
+    assert predicted is not None and np.linalg.norm(predicted[:3, 3] - _true_body_pose(n)[:3, 3]) < 5e-3
+
+
+def test_the_outlier_pass_erases_the_wrong_observations_and_keeps_the_pose():
+    points = _points(200, 2)
+    ids = np.arange(200)
+    views = {0: (0.0, ids[:150]), 1: (0.1, ids[:150]), 2: (0.2, ids[20:170]), 3: (0.3, ids[30:180])}
+    truth = {k: _pose(x) for k, (x, _) in views.items()}
+    wrong = ids[40:52]  # 12 of key-frame 2's observations 8 px off in u (and u_right: the same disparity)
+    results = {}
+    for outlier_pass in (True, False):
+        world_map = _build(views, points)
+        for pid in wrong.tolist():
+            u, v, d = world_map.points[pid].observations[2]
+            world_map.points[pid].observations[2] = (u + 8.0, v, d)
+        ba = CovisibilityBundleAdjustment(world_map, np.eye(4), OdometryConfig(ba_outlier_pass=outlier_pass))
+        ba.optimise(2)
+        erased = [pid for pid in ids[20:170].tolist() if 2 not in world_map.points[pid].observations]
+        error = np.linalg.norm(world_map.keyframes[2].T_world_rect[:3, 3] - truth[2][:3, 3])
+        results[outlier_pass] = (erased, error, ba.outliers_erased, world_map.observations_erased, world_map)
+    erased, error, count, map_count, world_map = results[True]
+    assert erased == wrong.tolist() and count == map_count == len(wrong)
+    assert error < 1e-3
+    assert results[False][0] == [] and results[False][2] == 0
+    # The erased observations are gone from the covisibility weights too: 2 and 1 shared 130 points, now 118.
+    assert world_map.covisibility(2)[1] == 130 - len(wrong) and results[False][4].covisibility(2)[1] == 130
+    assert all(len(world_map.points[pid].observations) == 3 for pid in wrong.tolist())

@@ -12,6 +12,7 @@ from keyshot_torch.odometry import OdometryConfig, StereoOdometry
 from keyshot_torch.odometry.backend import ImuModel
 from keyshot_torch.odometry.covisibility_ba import CovisibilityBundleAdjustment
 from keyshot_torch.odometry.inertial_covisibility_ba import InertialCovisibilityBundleAdjustment
+from keyshot_torch.odometry.keyframe_culling import cull_keyframes
 from keyshot_torch.types import ImuSamples, StereoFrame
 
 T0_NS = 1_000_000_000
@@ -62,9 +63,9 @@ def test_the_inertial_covisibility_ba_recovers_pose_velocity_and_bias():
     assert not result.failures and len(result.keyframes) == 14
     assert _position_errors(result).max() < 2e-3
     window = odometry.back_end.keyframes
-    # Culled key-frames (0.3 s between neighbours) left the window: it is the newest alive key-frames.
-    assert result.map_stats["keyframes_culled"] >= 1 and 4 <= len(window) <= 8
-    assert [kf.index for kf in window] == sorted(odometry.map.keyframes)[-len(window):]
+    # No culling in a map of at most 21 key-frames (ORB-SLAM3's inertial rule): the window is the last 8.
+    assert result.map_stats["keyframes_culled"] == 0
+    assert [kf.index for kf in window] == sorted(odometry.map.keyframes)[-8:]
     _assert_imu_chain(window, frames)
     for kf in window:  # R_world_body v_body: the world velocity
         assert np.abs(kf.velocity - TRUE_VELOCITY).max() < 0.02
@@ -98,3 +99,51 @@ def test_the_outlier_pass_erases_the_wrong_observations_and_keeps_the_pose():
     # The erased observations are gone from the covisibility weights too: 2 and 1 shared 130 points, now 118.
     assert world_map.covisibility(2)[1] == 130 - len(wrong) and results[False][4].covisibility(2)[1] == 130
     assert all(len(world_map.points[pid].observations) == 3 for pid in wrong.tolist())
+
+
+def test_culling_in_a_stereo_inertial_run_keeps_the_imu_chain_consistent():
+    n = 48
+    odometry = StereoOdometry(_rig(), AtFrames(set(range(2, n, 2))), _inertial_config(), imu=_imu_model(),
+                              front_end=ExactFrontEnd())
+    frames = _imu_frames(n)
+    result = odometry.run(frames)
+    stats = result.map_stats
+    assert not result.failures and stats["keyframes_inserted"] == 24
+    assert stats["keyframes_culled"] >= 1 and stats["keyframes_alive"] == 24 - stats["keyframes_culled"]
+    assert stats["keyframes_alive"] >= 21  # nothing is culled from a map of 21 or fewer
+    window = odometry.back_end.keyframes
+    assert [kf.index for kf in window] == sorted(odometry.map.keyframes)[-len(window):]
+    _assert_imu_chain(window, frames)
+    alive = sorted(odometry.map.keyframes)
+    gaps_s = np.diff([odometry.map.keyframes[k].t_ns for k in alive]) * 1e-9
+    assert gaps_s.max() < 0.5 + 1e-9  # neighbours of a culled key-frame were < 0.5 s apart
+    assert _position_errors(result).max() < 2e-3
+
+
+def _timed_map(times_s: list[float], n_points: int = 60):
+    """A map whose key-frames all see the same points, key-frame k at ``times_s[k]``."""
+    world_map = _build({k: (0.001 * k, np.arange(n_points)) for k in range(len(times_s))}, _points(n_points, 1))
+    for k, t in enumerate(times_s):
+        world_map.keyframes[k].t_ns = int(round(t * 1e9))
+    return world_map
+
+
+def test_the_three_second_rule_culls_only_old_keyframes_once_the_imu_is_initialised():
+    close = 3.5
+    times = [2.0 * k for k in range(25)]  # key-frames 2 s apart: every pair of neighbours 4 s apart
+    times[1:4] = [1.0, 2.0, 3.0]  # but 1 s apart among the oldest (0..4: 0, 1, 2, 3, 8)
+    times = times[:4] + [4.0 + 2.0 * k for k in range(21)]
+    inertial = dict(max_gap_ns=500_000_000, recent=21, min_keyframes=21)
+    # Before the IMU is initialised, only the 0.5 s rule applies: no pair of neighbours is that close.
+    assert cull_keyframes(_timed_map(times), 24, {0, 24}, 0.9, 3, close, **inertial) == []
+    # Once initialised, key-frames older than the newest 21 (1, 2, 3) go while their neighbours are < 3 s apart:
+    # 3 (neighbours 2 and 4: 2 s), then not 2 (1 and 4: 3 s), then 1 (0 and 2: 2 s).
+    world_map = _timed_map(times)
+    culled = cull_keyframes(world_map, 24, {0, 24}, 0.9, 3, close, old_gap_ns=3_000_000_000, **inertial)
+    assert [c.index for c in culled] == [3, 1] and 2 in world_map.keyframes
+    # A map of 21 key-frames culls nothing in inertial mode, whatever the gaps.
+    small = _timed_map([0.01 * k for k in range(21)])
+    assert cull_keyframes(small, 20, {0, 20}, 0.9, 3, close, max_gap_ns=500_000_000, old_gap_ns=3_000_000_000,
+                          recent=21, min_keyframes=21) == []
+    # In stereo mode (no gap limit) the same small map loses a key-frame.
+    assert cull_keyframes(_timed_map([0.01 * k for k in range(21)]), 20, {0, 20}, 0.9, 3, close) != []

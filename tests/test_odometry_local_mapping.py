@@ -121,12 +121,17 @@ def test_without_culling_the_keyframes_stay():
 def test_inertial_culling_needs_close_neighbours_and_merges_the_imu_samples():
     points = _points(120, 0)
     P, Q1, Q2 = np.arange(60), np.arange(60, 90), np.arange(90, 120)
-    views = {0: (0.0, np.r_[P, Q1, Q2]), 1: (0.01, np.r_[P, Q1]), 2: (0.015, P), 3: (0.02, np.r_[P, Q2])}
+    # A later key-frame 4 (the two newest are never culled in inertial mode).
+    views = {0: (0.0, np.r_[P, Q1, Q2]), 1: (0.01, np.r_[P, Q1]), 2: (0.015, P), 3: (0.02, np.r_[P, Q2]),
+             4: (0.025, np.r_[P, Q2])}
     close = 35 * 0.1
     # Key-frames are 50 ms apart: M's neighbours (1 and 3) are 100 ms apart.
-    assert cull_keyframes(_build(views, points), 3, {0, 3}, 0.9, 3, close, max_gap_ns=100_000_000) == []
-    culled = cull_keyframes(_build(views, points), 3, {0, 3}, 0.9, 3, close, max_gap_ns=500_000_000)
+    assert cull_keyframes(_build(views, points), 4, {0, 4}, 0.9, 3, close, max_gap_ns=100_000_000) == []
+    culled = cull_keyframes(_build(views, points), 4, {0, 4}, 0.9, 3, close, max_gap_ns=500_000_000)
     assert [c.index for c in culled] == [2]
+    # The same map with 4 as the current key-frame and no 4: 2 is then one of the two newest.
+    del views[4]
+    assert cull_keyframes(_build(views, points), 3, {0, 3}, 0.9, 3, close, max_gap_ns=500_000_000) == []
     # The newest key-frame has no later one: never culled in inertial mode, even when redundant and unprotected.
     world_map = _build({k: (0.001 * k, np.arange(60)) for k in range(5)}, _points(60, 1))
     assert 4 not in [c.index for c in cull_keyframes(world_map, 3, {0, 3}, 0.9, 3, close, 500_000_000)]

@@ -57,8 +57,12 @@ class OdometryConfig:
     ``cull_keyframes`` (local-map tracking) runs ORB-SLAM3's ``KeyFrameCulling`` after each key-frame
     (:mod:`.keyframe_culling`): a covisible key-frame of the new one, not the first, is removed when at least
     ``cull_redundant_ratio`` of its close map points (depth at most ``cull_close_baselines`` baselines) are seen
-    by at least ``cull_min_observers`` other key-frames; in stereo-inertial mode only while its neighbours are
-    less than ``cull_inertial_gap_s`` apart, its IMU samples merged into the next key-frame's.
+    by at least ``cull_min_observers`` other key-frames; in stereo-inertial mode (as ORB-SLAM3) only once the map
+    holds more than ``cull_recent_keyframes`` key-frames, never the two newest, and only while its neighbours
+    are less than ``cull_inertial_gap_s`` apart, or ``cull_old_gap_s`` for a key-frame older than the newest
+    ``cull_recent_keyframes`` once the IMU counts as initialised (ORB-SLAM3's stereo-inertial initialisation
+    point: ``imu_init_keyframes`` key-frames and ``imu_init_s`` since the first); its IMU samples are merged
+    into the next key-frame's.
 
     Key-frame to key-frame motion: the points seen with depth in both key-frames (at least
     ``min_keyframe_matches``), filtered by an essential-matrix RANSAC (``essential_threshold_px``), then a
@@ -110,6 +114,10 @@ class OdometryConfig:
     cull_min_observers: int = 3
     cull_close_baselines: float = 35.0
     cull_inertial_gap_s: float = 0.5
+    cull_old_gap_s: float = 3.0
+    cull_recent_keyframes: int = 21
+    imu_init_keyframes: int = 10
+    imu_init_s: float = 1.0
     min_keyframe_matches: int = 20
     min_keyframe_inliers: int = 12
     essential_threshold_px: float = 1.0
@@ -167,6 +175,8 @@ class OdometryConfig:
                   ("cull_min_observers", self.cull_min_observers >= 1),
                   ("cull_close_baselines", self.cull_close_baselines > 0),
                   ("cull_inertial_gap_s", self.cull_inertial_gap_s > 0),
+                  ("cull_old_gap_s", self.cull_old_gap_s > 0), ("cull_recent_keyframes", self.cull_recent_keyframes >= 2),
+                  ("imu_init_keyframes", self.imu_init_keyframes >= 1), ("imu_init_s", self.imu_init_s >= 0),
                   ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),

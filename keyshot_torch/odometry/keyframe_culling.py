@@ -10,10 +10,15 @@ map (:meth:`~.map.KeyframeMap.erase_keyframe`: its observations and covisibility
 candidates are judged on the map without it.
 
 Its **neighbour** (the key-frame it shared most points with, else the nearest older one still alive) is where
-the caller re-anchors the frames that were expressed relative to it. Stereo-inertial (``max_gap_ns``): only a
-key-frame with a later one, whose two neighbours are less than ``cull_inertial_gap_s`` (0.5 s) apart, is
-culled (ORB-SLAM3 before its IMU initialisation; it allows 3 s after), and the caller merges its IMU samples
-into the next key-frame's (:meth:`~.backend.LocalBundleAdjustment.remove_keyframe`).
+the caller re-anchors the frames that were expressed relative to it.
+
+Stereo-inertial (``max_gap_ns`` given), as ORB-SLAM3: nothing is culled while the map holds at most
+``min_keyframes`` key-frames (``Nd = 21``); the two newest key-frames are never culled; a key-frame is culled
+only while its two neighbours in time are less than ``max_gap_ns`` apart (``cull_inertial_gap_s``, 0.5 s), or,
+once the IMU is initialised (``old_gap_ns`` given), less than ``old_gap_ns`` apart (``cull_old_gap_s``, 3 s)
+for a key-frame older than the newest ``recent`` (21) ones. The caller merges the culled key-frame's IMU
+samples into the next key-frame's (:meth:`~.backend.LocalBundleAdjustment.remove_keyframe`), so the IMU chain
+keeps linking consecutive alive key-frames.
 """
 from __future__ import annotations
 
@@ -71,23 +76,32 @@ def _gap_ns(world_map: KeyframeMap, index: int) -> int | None:
 
 
 def cull_keyframes(world_map: KeyframeMap, current: int, protected: set, ratio: float, min_observers: int,
-                   close_depth_m: float, max_gap_ns: int | None = None) -> list[CulledKeyframe]:
+                   close_depth_m: float, max_gap_ns: int | None = None, old_gap_ns: int | None = None,
+                   recent: int = 21, min_keyframes: int = 0) -> list[CulledKeyframe]:
     """Cull the redundant covisible key-frames of ``current`` (never ``current`` nor ``protected`` ones).
 
-    ``max_gap_ns`` (stereo-inertial): a key-frame is only culled when it has a later key-frame and the time
-    between its two neighbours is below it, so that no IMU factor spans too long.
+    ``max_gap_ns``, ``old_gap_ns``, ``recent``, ``min_keyframes``: the stereo-inertial conditions of the module
+    docstring (``max_gap_ns`` None: stereo, none of them applies), so that no IMU factor spans too long.
 
     Returns the culled key-frames in culling order.
     """
     links = world_map.covisibility(current)
     candidates = sorted(links, key=lambda k: (-links[k], -k))
     culled = []
+    if max_gap_ns is not None:
+        order = sorted(world_map.keyframes)
+        newest_two, recent_set = set(order[-2:]), set(order[-recent:]) if recent > 0 else set()
     for index in candidates:
         if index == current or index in protected or index not in world_map.keyframes:
             continue
         if max_gap_ns is not None:
+            if len(world_map.keyframes) <= min_keyframes:
+                break
+            if index in newest_two:
+                continue
             gap = _gap_ns(world_map, index)
-            if gap is None or gap >= max_gap_ns:
+            limit = max_gap_ns if old_gap_ns is None or index in recent_set else max(max_gap_ns, old_gap_ns)
+            if gap is None or gap >= limit:
                 continue
         if not is_redundant(world_map, index, ratio, min_observers, close_depth_m):
             continue

@@ -461,14 +461,28 @@ class StereoOdometry:
         if self.culls_keyframes:
             self._cull_keyframes(record.index)
 
+    @property
+    def imu_initialised(self) -> bool:
+        """Stereo-inertial: ORB-SLAM3's initialisation point reached (``imu_init_keyframes`` key-frames
+        inserted, ``imu_init_s`` since the first key-frame) and the back end has estimated the IMU state."""
+        if self.imu_model is None or not self._keyframe_pose or not getattr(self.back_end, "optimisations", 0):
+            return False
+        span_s = (self._anchor.t_ns - self._t_ns[0]) * 1e-9 if self._anchor is not None else 0.0
+        return self.map.inserted >= self.config.imu_init_keyframes and span_s >= self.config.imu_init_s
+
     def _cull_keyframes(self, current: int) -> list[CulledKeyframe]:
         """``KeyFrameCulling`` (:mod:`.keyframe_culling`) around the new key-frame; the frames anchored on a
         culled key-frame are re-anchored on its neighbour with their world poses unchanged."""
         cfg = self.config
         first = min(self._keyframe_pose)
-        max_gap_ns = int(cfg.cull_inertial_gap_s * 1e9) if cfg.inertial else None
+        max_gap_ns = old_gap_ns = None
+        if cfg.inertial:
+            max_gap_ns = int(cfg.cull_inertial_gap_s * 1e9)
+            if self.imu_initialised:
+                old_gap_ns = int(cfg.cull_old_gap_s * 1e9)
         culled = cull_keyframes(self.map, current, {first, current}, cfg.cull_redundant_ratio,
-                                cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m, max_gap_ns)
+                                cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m, max_gap_ns,
+                                old_gap_ns, cfg.cull_recent_keyframes, cfg.cull_recent_keyframes)
         for item in culled:
             self.back_end.remove_keyframe(item.index)
             # The exact matrix inverse (not the rigid one): W = T_neighbour (T_neighbour^-1 W) to rounding, even

@@ -94,7 +94,7 @@ def test_a_frame_out_of_its_last_keyframe_view_is_tracked_on_older_keyframes(bac
     culled = odometry.map.points_culled  # key-frame 0's points that key-frame 5 did not see, at key-frame 10
     assert result.map_stats == {"keyframes_inserted": 3, "keyframes_culled": 0, "keyframes_alive": 3,
                                 "map_points": len(odometry.map), "map_points_culled": culled,
-                                "observations_erased": 0} and culled > 0
+                                "observations_erased": 0, "map_points_refound": 0} and culled > 0
     # Frame 20 sees nothing of key-frame 10: its reference is an older key-frame, reached through the map.
     record = odometry._recent[20]
     assert record.reference in (0, 5) and record.tracked.sum() > 150
@@ -233,3 +233,33 @@ def test_recent_map_points_are_culled_as_in_orbslam3():
     assert sorted(world_map.points) == sorted(set(range(40)) - {5} - set(range(20, 30)))
     assert world_map.points_culled == 12 and 25 not in world_map.keyframes[0].point_ids
     assert world_map.covisibility(0) == {1: 19}
+
+
+# ---------------------------------------------------------------------------------------- re-finding by projection
+
+@pytest.mark.parametrize("refind", [True, False])
+def test_points_whose_tracks_were_lost_are_found_again_by_projection(refind):
+    from test_odometry import ExactFrontEnd, _frames as straight_frames, _position_errors
+
+    lost_at = 12  # every track is lost there: the same points come back under new ids (landmark + 10000)
+    config = OdometryConfig(tracking="local-map", refind_by_projection=refind)
+    odometry = StereoOdometry(_rig(), AtFrames({4, 8, 16, 20}), config, front_end=ExactFrontEnd(lost_at=lost_at))
+    observations = [odometry.process(frame)[0] for frame in straight_frames(24)]
+    result = odometry.result()
+    if not refind:
+        assert [(f.frame_index, f.stage) for f in result.failures] == [(lost_at, "track")]
+        return
+    assert not result.failures and _position_errors(result).max() < 1e-3
+    world_map = odometry.map
+    refound = result.map_stats["map_points_refound"]
+    assert refound > 150 and len(world_map.aliases) == refound
+    # The frames after the loss track the old map points through the aliases, as many as before the loss:
+    # the counts ORB-SLAM3's rules read follow the map, not the tracker's ids.
+    before, after = observations[lost_at - 1], observations[lost_at + 1]
+    assert after.map_counts.inliers >= 0.9 * before.map_counts.inliers
+    resolved = world_map.resolve(after.point_ids[after.map_counts.tracked])
+    assert np.count_nonzero(resolved < 10_000) >= 0.95 * len(resolved)  # old points, not new ones
+    # Key-frame 16 observes the old points: a landmark is one map point, but for the few the matching refused
+    # (two candidates within the radius).
+    landmarks = [pid % 10_000 for pid in world_map.points]
+    assert len(landmarks) - len(set(landmarks)) <= 0.03 * len(landmarks)

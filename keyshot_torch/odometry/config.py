@@ -41,7 +41,9 @@ class OdometryConfig:
     within ``[d_min / distance_range_ratio, d_max * distance_range_ratio]`` of the observing distances and
     ``acos(min_view_cos)`` of its viewing direction. The pose refinement runs ``refine_rounds`` rounds of
     ``refine_iterations`` Gauss-Newton steps at ``pixel_sigma``, with the prediction as a prior of
-    ``prior_sigma_rad`` and ``prior_sigma_m``; ``keyframe_pose`` chooses a new key-frame's pose guess:
+    ``prior_sigma_rad`` and ``prior_sigma_m``; ``refind_by_projection`` re-finds local map points whose track
+    was lost by projection (the only unassociated point within ``refind_radius_px``, stereo depth within
+    ``refind_depth_ratio``); ``keyframe_pose`` chooses a new key-frame's pose guess:
     "motion" (the key-frame to key-frame motion below) or "tracked" (its tracked pose). ``cull_map_points``
     runs ORB-SLAM3's recent map-point culling after each key-frame (found ratio below
     ``min_found_ratio``, or at most ``max_cull_observations`` observations two key-frames after creation).
@@ -104,6 +106,9 @@ class OdometryConfig:
     prior_sigma_rad: float = 0.05
     prior_sigma_m: float = 0.05
     keyframe_pose: Literal["motion", "tracked"] = "tracked"
+    refind_by_projection: bool = True
+    refind_radius_px: float = 3.0
+    refind_depth_ratio: float = 0.1
     cull_map_points: bool = True
     min_found_ratio: float = 0.25
     max_cull_observations: int = 3
@@ -177,6 +182,7 @@ class OdometryConfig:
                   ("cull_inertial_gap_s", self.cull_inertial_gap_s > 0),
                   ("cull_old_gap_s", self.cull_old_gap_s > 0), ("cull_recent_keyframes", self.cull_recent_keyframes >= 2),
                   ("imu_init_keyframes", self.imu_init_keyframes >= 1), ("imu_init_s", self.imu_init_s >= 0),
+                  ("refind_radius_px", self.refind_radius_px > 0), ("refind_depth_ratio", self.refind_depth_ratio > 0),
                   ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),

@@ -7,11 +7,20 @@
    covisible neighbours of each (:meth:`~.map.KeyframeMap.local_keyframes`); the **reference key-frame** is the
    one sharing most points. The local key-frames' map points in view at the predicted pose
    (:meth:`~.map.KeyframeMap.in_view`) and the matched ones count as *visible* (``IncreaseVisible``).
-   Not done yet: re-finding local points in view whose id the tracker lost (ORB-SLAM3's
-   ``SearchByProjection``); they only count as visible.
 2. The pose: cv2.solvePnPRansac on the matches' world positions (:func:`~.motion.pnp_pose`), else the
-   prediction, then :func:`refine_pose` on all matches with the prediction as a prior. The inliers are
-   *found* (``IncreaseFound``) and are the frame's tracked map points.
+   prediction, then :func:`refine_pose` on all matches with the prediction as a prior.
+3. **Re-finding by projection** (``refind_by_projection``, ORB-SLAM3's ``SearchLocalPoints``): the local map
+   points in view that no tracked id matched (the tracker lost them, and the front end detected the corner
+   again under a new id) are projected with the refined pose and matched to the frame's points that are no
+   map point (:func:`search_by_projection`, ``refind_radius_px``); the pose is refined again on all matches.
+   The front end keeps no descriptor, so a match is accepted on geometry alone: the only candidate within the
+   radius, the same stereo depth within ``refind_depth_ratio``, claimed by one point only; the chi-square
+   rounds of the refinement then reject the wrong ones. A re-found inlier's track id becomes an alias of the
+   map point (:meth:`~.map.KeyframeMap.alias`). When fewer than ``min_track_matches`` ids match (every track
+   lost at once), the previous frame's local key-frames are searched at the predicted pose, with twice the
+   radius, before the pose is computed (ORB-SLAM3's ``TrackWithMotionModel`` projecting the last frame's
+   points, with its wider window on few matches).
+4. The inliers are *found* (``IncreaseFound``) and are the frame's tracked map points.
 
 :func:`refine_pose` is ORB-SLAM3's ``PoseOptimization`` in numpy: Gauss-Newton over the camera pose only
 (map points fixed), stereo residuals ``(u_left, v, u_right)`` for matches with a disparity and ``(u, v)`` for
@@ -27,6 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..geometry import so3_exp, so3_log
 from ..types import Camera
@@ -48,6 +58,7 @@ class LocalMapTrack:
         matches: how many rows are map points.
         reference: the reference key-frame; local_keyframes: the local key-frames, most shared first.
         visible: local map points counted visible in this frame.
+        refound: map points re-found by projection under a new track id (now aliases of the map points).
     """
 
     T_world_rect: np.ndarray
@@ -56,6 +67,7 @@ class LocalMapTrack:
     reference: int
     local_keyframes: list
     visible: int
+    refound: int = 0
 
 
 def _inverse(T: np.ndarray) -> np.ndarray:
@@ -140,16 +152,63 @@ def refine_pose(T_rect_world: np.ndarray, points_world: np.ndarray, uv: np.ndarr
     return T, inliers
 
 
+def search_by_projection(world_map: KeyframeMap, point_ids: np.ndarray, T_world_rect: np.ndarray,
+                         uv: np.ndarray, depth_m: np.ndarray, candidates: np.ndarray, radius_px: float,
+                         depth_ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Re-find map points among a frame's unassociated points (``SearchByProjection`` without descriptors).
+
+    Each map point is projected with ``T_world_rect``; it takes the candidate row nearest to its projection
+    when that row is within ``radius_px``, is the only candidate within it, agrees in stereo depth (when the row
+    has one: ``|z - z_projected| <= depth_ratio z_projected``) and is claimed by no other point.
+
+    Shape: point_ids ``(M,)``, uv ``(K, 2)``, depth_m ``(K,)``, candidates ``(C,)`` row indices into uv ->
+    ``(R,)`` rows and ``(R,)`` the map point ids they re-find.
+    """
+    empty = np.zeros(0, np.int64)
+    if len(point_ids) == 0 or len(candidates) == 0:
+        return empty, empty
+    c = world_map.camera
+    T_rect_world = _inverse(T_world_rect)
+    p = world_map.positions(point_ids) @ T_rect_world[:3, :3].T + T_rect_world[:3, 3]
+    front = p[:, 2] > 1e-6
+    point_ids, p = point_ids[front], p[front]
+    projected = np.column_stack([c.fx * p[:, 0] / p[:, 2] + c.cx, c.fy * p[:, 1] / p[:, 2] + c.cy])
+    distance, nearest = cKDTree(uv[candidates]).query(projected, k=2, distance_upper_bound=radius_px)
+    ok = np.isfinite(distance[:, 0]) & ~np.isfinite(distance[:, 1])
+    rows = candidates[np.minimum(nearest[:, 0], len(candidates) - 1)]
+    z = depth_m[rows]
+    ok &= ~np.isfinite(z) | (np.abs(z - p[:, 2]) <= depth_ratio * p[:, 2])
+    rows, point_ids = rows[ok], point_ids[ok]
+    claimed, counts = np.unique(rows, return_counts=True)
+    unique = np.isin(rows, claimed[counts == 1])
+    return rows[unique], point_ids[unique]
+
+
+def _stereo_right(uv: np.ndarray, depth_m: np.ndarray, camera: Camera, baseline_m: float,
+                  config: OdometryConfig) -> np.ndarray:
+    """The right-image u of each row with a stereo depth in range, NaN elsewhere. Shape: ``(K,)``."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = np.isfinite(depth_m) & (depth_m >= config.min_depth_m) & (depth_m <= config.max_depth_m)
+        return np.where(ok, uv[:, 0] - camera.fx * baseline_m / depth_m, np.nan)
+
+
 def track_local_map(world_map: KeyframeMap, ids: np.ndarray, uv: np.ndarray, depth_m: np.ndarray,
-                    T_world_rect_predicted: np.ndarray, config: OdometryConfig) -> LocalMapTrack | str:
+                    T_world_rect_predicted: np.ndarray, config: OdometryConfig,
+                    previous_local: list | None = None) -> LocalMapTrack | str:
     """A frame's pose from the local map (module docstring), or why it failed (a sentence).
+
+    ``previous_local``: the previous frame's local key-frames, used when too few of this frame's ids are map
+    points (every track lost at once): their points are then searched by projection at the predicted pose.
 
     Shape: ids ``(K,)`` int64, uv ``(K, 2)`` rectified pixels, depth_m ``(K,)`` (NaN: no stereo).
     """
     c = world_map.camera
-    is_map = world_map.is_map_point(ids)
-    matched_ids = ids[is_map]
+    map_ids = world_map.resolve(ids)
+    is_map = world_map.is_map_point(map_ids)
+    matched_ids = map_ids[is_map]
     local = world_map.local_keyframes(matched_ids, config.local_neighbours, config.max_local_keyframes)
+    if len(matched_ids) < config.min_track_matches and previous_local and config.refind_by_projection:
+        local = list(dict.fromkeys(local + [k for k in previous_local if k in world_map.keyframes]))
     if not local:
         return f"none of the frame's {len(ids)} tracked points is a map point"
     reference = local[0]
@@ -160,27 +219,45 @@ def track_local_map(world_map: KeyframeMap, ids: np.ndarray, uv: np.ndarray, dep
     seen = unmatched[world_map.in_view(unmatched, T_world_rect_predicted, config.min_view_cos)]
     for pid in np.concatenate([matched_ids, seen]).tolist():
         world_map.points[pid].visible += 1
-    if len(matched_ids) < config.min_track_matches:
-        return (f"{len(matched_ids)} map points tracked (need {config.min_track_matches}); reference key-frame "
+    rows = np.flatnonzero(is_map)
+    pids = matched_ids
+    if len(rows) < config.min_track_matches and config.refind_by_projection:  # tracks lost: project the map
+        found_rows, found_ids = search_by_projection(world_map, seen, T_world_rect_predicted, uv, depth_m,
+                                                     np.flatnonzero(~is_map), 2 * config.refind_radius_px,
+                                                     config.refind_depth_ratio)
+        rows, pids = np.r_[rows, found_rows], np.r_[pids, found_ids]
+    if len(rows) < config.min_track_matches:
+        return (f"{len(rows)} map points tracked (need {config.min_track_matches}); reference key-frame "
                 f"{reference}")
-    xyz = world_map.positions(matched_ids)
-    uv_matched = uv[is_map]
     T_rect_world_predicted = _inverse(T_world_rect_predicted)
-    pnp = pnp_pose(xyz, uv_matched, c.K, config.pnp_reprojection_px, config.pnp_iterations,
+    u_right = _stereo_right(uv, depth_m, c, world_map.baseline_m, config)
+    xyz = world_map.positions(pids)
+    pnp = pnp_pose(xyz, uv[rows], c.K, config.pnp_reprojection_px, config.pnp_iterations,
                    config.ransac_confidence, config.min_track_inliers)
     start = pnp.T_cam_ref if pnp is not None else T_rect_world_predicted
-    z = depth_m[is_map]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ok = np.isfinite(z) & (z >= config.min_depth_m) & (z <= config.max_depth_m)
-        u_right = np.where(ok, uv_matched[:, 0] - c.fx * world_map.baseline_m / z, np.nan)
-    T_rect_world, inliers = refine_pose(start, xyz, uv_matched, u_right, c, world_map.baseline_m, config,
+    T_rect_world, inliers = refine_pose(start, xyz, uv[rows], u_right[rows], c, world_map.baseline_m, config,
                                         T_rect_world_predicted)
+    if config.refind_by_projection:  # the local points still missing, at the refined pose
+        taken = np.zeros(len(ids), bool)
+        taken[rows] = True
+        missing = seen[~np.isin(seen, pids)]
+        found_rows, found_ids = search_by_projection(world_map, missing, _inverse(T_rect_world), uv, depth_m,
+                                                     np.flatnonzero(~taken & ~is_map), config.refind_radius_px,
+                                                     config.refind_depth_ratio)
+        if len(found_rows):
+            rows, pids = np.r_[rows, found_rows], np.r_[pids, found_ids]
+            xyz = np.vstack([xyz, world_map.positions(found_ids)])
+            T_rect_world, inliers = refine_pose(T_rect_world, xyz, uv[rows], u_right[rows], c, world_map.baseline_m,
+                                                config, T_rect_world_predicted)
     if inliers.sum() < config.min_track_inliers:
         return (f"pose on the local map ({len(local)} key-frames, reference {reference}) has "
-                f"{int(inliers.sum())} inliers among {len(matched_ids)} matches (need {config.min_track_inliers})")
-    for pid in matched_ids[inliers].tolist():
+                f"{int(inliers.sum())} inliers among {len(rows)} matches (need {config.min_track_inliers})")
+    for pid in pids[inliers].tolist():
         world_map.points[pid].found += 1
+    refound = inliers & ~is_map[rows]
+    for row, pid in zip(rows[refound].tolist(), pids[refound].tolist()):
+        world_map.alias(int(ids[row]), pid)
     tracked = np.zeros(len(ids), bool)
-    tracked[np.flatnonzero(is_map)[inliers]] = True
-    return LocalMapTrack(_inverse(T_rect_world), tracked, len(matched_ids), reference, local,
-                         len(matched_ids) + len(seen))
+    tracked[rows[inliers]] = True
+    return LocalMapTrack(_inverse(T_rect_world), tracked, len(rows), reference, local,
+                         len(matched_ids) + len(seen), int(refound.sum()))

@@ -18,6 +18,10 @@ association (one id = one map point):
   stereo, i.e. one key-frame's stereo observation); three key-frames after its creation it stays for good.
 * The **covisibility graph** links two key-frames that share at least ``min_covisible`` map points, weighted
   by the count; the weights are kept incrementally as observations come and go.
+* **Aliases**: a map point re-found by projection (:mod:`.local_tracking`) under a new track id keeps its own
+  id; the map records ``track id -> point id`` (:meth:`KeyframeMap.alias`) and every method taking a frame's
+  ids resolves them (:meth:`KeyframeMap.resolve`), so the frames and key-frames that follow observe the old
+  point. An alias whose point has gone resolves to the track id itself.
 
 Shapes: ids ``(K,)`` int64, uv ``(K, 2)`` rectified left pixels, disparity ``(K,)``, poses ``(4, 4)``.
 """
@@ -88,9 +92,25 @@ class KeyframeMap:
         self.points_culled = 0
         self.observations_erased = 0
         self._recent: list[int] = []  # ids of recently created points, oldest first
+        self.aliases: dict[int, int] = {}  # track id -> map point id (re-found points)
 
     def __len__(self) -> int:
         return len(self.points)
+
+    def resolve(self, ids) -> np.ndarray:
+        """The map point id of each track id (module docstring: aliases). Shape: ``(K,)`` -> ``(K,)`` int64."""
+        ids = np.asarray(ids, np.int64)
+        if not self.aliases or len(ids) == 0:
+            return ids
+        aliases, points = self.aliases, self.points
+        out = [aliases.get(i, i) for i in ids.tolist()]
+        return np.array([p if p in points else i for p, i in zip(out, ids.tolist())], np.int64)
+
+    def alias(self, track_id: int, point_id: int) -> None:
+        """Track id ``track_id`` is map point ``point_id`` from now on (a point re-found by projection)."""
+        if track_id == point_id or track_id in self.points or point_id not in self.points:
+            raise InputError(f"map: cannot alias track {track_id} to map point {point_id}")
+        self.aliases[int(track_id)] = int(point_id)
 
     # ------------------------------------------------------------------------------------------ building
 
@@ -107,7 +127,7 @@ class KeyframeMap:
         """
         if index in self.keyframes:
             raise InputError(f"map: key-frame {index} is already in the map")
-        ids = np.asarray(ids, np.int64)
+        ids = self.resolve(ids)
         uv, disparity = np.asarray(uv, float), np.asarray(disparity, float)
         keyframe = MapKeyframe(index, int(t_ns), np.array(T_world_rect, float))
         self.keyframes[index] = keyframe
@@ -128,7 +148,7 @@ class KeyframeMap:
                 point = MapPoint(pid, index, p, self.inserted)
                 self.points[pid] = point
                 created.append(pid)
-            elif associate is not None and not associate[row]:
+            elif (associate is not None and not associate[row]) or index in point.observations:
                 continue
             self._observe(point, keyframe, (float(uv[row, 0]), float(uv[row, 1]), float(disparity[row])))
         self.update_geometry(keyframe.point_ids)
@@ -237,7 +257,7 @@ class KeyframeMap:
 
     def positions(self, ids) -> np.ndarray:
         """World positions of map points. Shape: ``(K,)`` -> ``(K, 3)``."""
-        points = [self.points[pid] for pid in np.asarray(ids, np.int64).tolist()]
+        points = [self.points[pid] for pid in self.resolve(ids).tolist()]
         if not points:
             return np.zeros((0, 3))
         anchor = np.array([-1 if p.position_world is not None else p.anchor for p in points])
@@ -301,7 +321,7 @@ class KeyframeMap:
     def sharing(self, ids: np.ndarray) -> dict[int, int]:
         """Key-frame -> how many of ``ids`` (a frame's map points) it observes."""
         counts: dict[int, int] = {}
-        for pid in np.asarray(ids, np.int64).tolist():
+        for pid in self.resolve(ids).tolist():
             point = self.points.get(pid)
             if point is not None:
                 for k in point.observations:
@@ -334,10 +354,12 @@ class KeyframeMap:
         """ORB-SLAM3 observation count of each id (0 for an id that is not a map point). ``(K,)`` int64."""
         points = self.points
         return np.array([points[p].num_observations if p in points else 0
-                         for p in np.asarray(ids, np.int64).tolist()], np.int64)
+                         for p in self.resolve(ids).tolist()], np.int64)
 
     def is_map_point(self, ids: np.ndarray) -> np.ndarray:
-        return np.array([p in self.points for p in np.asarray(ids, np.int64).tolist()], bool)
+        """Whether each (track) id is a map point, directly or through an alias. ``(K,)`` -> ``(K,)`` bool."""
+        points = self.points
+        return np.array([p in points for p in self.resolve(ids).tolist()], bool)
 
 
 def _weight(observation: tuple) -> int:

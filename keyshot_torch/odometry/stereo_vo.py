@@ -109,7 +109,7 @@ class OdometryResult:
             ``selector`` and ``local_mapping`` (key-frame motion, map insertion and bundle adjustment).
         map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` of the
             map at the end, ``map_points_culled`` (recent-point culling) and ``observations_erased`` (the
-            bundle adjustment's outliers) over the run.
+            bundle adjustment's outliers) and ``map_points_refound`` (by projection) over the run.
     """
 
     t_ns: np.ndarray
@@ -205,6 +205,8 @@ class StereoOdometry:
         self._recent: dict[int, _Frame] = {}
         self._anchor: _Frame | None = None
         self._imu = ImuSamples.empty()  # samples after the anchor's time
+        self._local_keyframes: list[int] = []  # the last tracked frame's local key-frames
+        self.refound = 0  # map points re-found by projection over the run
         self.seconds = {"front_end": 0.0, "tracking": 0.0, "selector": 0.0, "local_mapping": 0.0}
 
     # ------------------------------------------------------------------------------------------ the loop
@@ -274,7 +276,8 @@ class StereoOdometry:
         keyframes = [self._keyframes[i] for i in sorted(self._keyframes)]
         stats = {"keyframes_inserted": self.map.inserted, "keyframes_culled": self.map.culled,
                  "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map),
-                 "map_points_culled": self.map.points_culled, "observations_erased": self.map.observations_erased}
+                 "map_points_culled": self.map.points_culled, "observations_erased": self.map.observations_erased,
+                 "map_points_refound": self.refound}
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
                               dict(self.seconds), stats)
 
@@ -355,8 +358,11 @@ class StereoOdometry:
     def _track_local_map(self, record: _Frame, predicted: np.ndarray, how: str) -> None:
         """Local-map tracking (:func:`~.local_tracking.track_local_map`), pose kept relative to the anchor."""
         track = track_local_map(self.map, record.ids, record.uv, record.depth_m, predicted @ self.T_body_rect,
-                                self.config)
-        if not isinstance(track, LocalMapTrack):
+                                self.config, self._local_keyframes)
+        if isinstance(track, LocalMapTrack):
+            self._local_keyframes = track.local_keyframes
+            self.refound += track.refound
+        else:
             record.tracked = np.zeros(len(record.ids), bool)
             self._recover(record, predicted, how, track)
             return

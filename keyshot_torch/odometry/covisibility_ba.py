@@ -189,7 +189,8 @@ class CovisibilityBundleAdjustment:
     def _chi2(self, result, keyframe_of, point_of, observed) -> np.ndarray:
         poses = {k: np.asarray(result.atPose3(X(k)).matrix(), float) for k in np.unique(keyframe_of).tolist()}
         T = np.array([poses[k] for k in keyframe_of.tolist()])
-        xyz = np.array([result.atPoint3(L(pid)) for pid in point_of.tolist()], float)
+        pids, rows = np.unique(point_of, return_inverse=True)
+        xyz = np.array([result.atPoint3(L(pid)) for pid in pids.tolist()], float).reshape(-1, 3)[rows]
         f = self.factors
         return stereo_chi2(T, xyz, observed, self.T_body_rect, f.fx, f.fy, f.cx, f.cy, f.baseline_m,
                            self.config.pixel_sigma)

@@ -27,7 +27,9 @@ Shapes: ids ``(K,)`` int64, uv ``(K, 2)`` rectified left pixels, disparity ``(K,
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
@@ -93,6 +95,8 @@ class KeyframeMap:
         self.observations_erased = 0
         self._recent: list[int] = []  # ids of recently created points, oldest first
         self.aliases: dict[int, int] = {}  # track id -> map point id (re-found points)
+        self._aliased_by: dict[int, list[int]] = {}  # map point id -> its track ids
+        self._alias_table: tuple[np.ndarray, np.ndarray] | None = None  # sorted keys and values of aliases
 
     def __len__(self) -> int:
         return len(self.points)
@@ -102,15 +106,27 @@ class KeyframeMap:
         ids = np.asarray(ids, np.int64)
         if not self.aliases or len(ids) == 0:
             return ids
-        aliases, points = self.aliases, self.points
-        out = [aliases.get(i, i) for i in ids.tolist()]
-        return np.array([p if p in points else i for p, i in zip(out, ids.tolist())], np.int64)
+        if self._alias_table is None:
+            keys = np.fromiter(self.aliases, np.int64, len(self.aliases))
+            order = np.argsort(keys)
+            self._alias_table = keys[order], np.fromiter(self.aliases.values(), np.int64, len(keys))[order]
+        keys, values = self._alias_table
+        rows = np.minimum(np.searchsorted(keys, ids), len(keys) - 1)
+        return np.where(keys[rows] == ids, values[rows], ids)
 
     def alias(self, track_id: int, point_id: int) -> None:
         """Track id ``track_id`` is map point ``point_id`` from now on (a point re-found by projection)."""
         if track_id == point_id or track_id in self.points or point_id not in self.points:
             raise InputError(f"map: cannot alias track {track_id} to map point {point_id}")
         self.aliases[int(track_id)] = int(point_id)
+        self._aliased_by.setdefault(int(point_id), []).append(int(track_id))
+        self._alias_table = None
+
+    def _forget_aliases(self, pid: int) -> None:
+        """A point has gone: its aliases resolve to the track ids themselves again."""
+        for track_id in self._aliased_by.pop(pid, ()):
+            del self.aliases[track_id]
+            self._alias_table = None
 
     # ------------------------------------------------------------------------------------------ building
 
@@ -190,6 +206,7 @@ class KeyframeMap:
     def erase_point(self, pid: int) -> None:
         """Remove a map point and its observations."""
         point = self.points.pop(pid)
+        self._forget_aliases(pid)
         observers = list(point.observations)
         for k, a in enumerate(observers):
             self.keyframes[a].point_ids.discard(pid)
@@ -212,6 +229,7 @@ class KeyframeMap:
         self.observations_erased += 1
         if not point.observations:
             del self.points[pid]
+            self._forget_aliases(pid)
         else:
             self.update_geometry([pid])
 
@@ -230,6 +248,7 @@ class KeyframeMap:
                 self._link(index, other, -1)
             if not point.observations:
                 del self.points[pid]
+                self._forget_aliases(pid)
         del self._shared[index]
         self.culled += 1
 
@@ -269,19 +288,24 @@ class KeyframeMap:
         return out
 
     def update_geometry(self, ids) -> None:
-        """Recompute viewing direction and distance range of the given points (``UpdateNormalAndDepth``)."""
-        for pid in ids:
-            point = self.points.get(int(pid))
-            if point is None:
-                continue
-            position = self._position(point)
-            centres = np.array([self.keyframes[k].T_world_rect[:3, 3] for k in point.observations])
-            rays = position - centres
-            distances = np.linalg.norm(rays, axis=1)
-            mean = (rays / np.maximum(distances, 1e-12)[:, None]).sum(axis=0)
-            point.viewing_direction = mean / max(np.linalg.norm(mean), 1e-12)
-            point.min_distance_m = float(distances.min()) / self.distance_range_ratio
-            point.max_distance_m = float(distances.max()) * self.distance_range_ratio
+        """Recompute viewing direction and distance range of the given points (``UpdateNormalAndDepth``), in
+        one vectorised pass over all their observations."""
+        points = [p for p in (self.points.get(int(pid)) for pid in ids) if p is not None and p.observations]
+        if not points:
+            return
+        centre = {k: kf.T_world_rect[:3, 3] for k, kf in self.keyframes.items()}
+        counts = np.array([len(p.observations) for p in points])
+        centres = np.array([centre[k] for p in points for k in p.observations]).reshape(-1, 3)
+        positions = self.positions(np.array([p.id for p in points], np.int64))
+        rays = np.repeat(positions, counts, axis=0) - centres
+        distances = np.linalg.norm(rays, axis=1)
+        starts = np.r_[0, np.cumsum(counts)[:-1]]
+        mean = np.add.reduceat(rays / np.maximum(distances, 1e-12)[:, None], starts, axis=0)
+        direction = mean / np.maximum(np.linalg.norm(mean, axis=1), 1e-12)[:, None]
+        lo = np.minimum.reduceat(distances, starts) / self.distance_range_ratio
+        hi = np.maximum.reduceat(distances, starts) * self.distance_range_ratio
+        for point, d, a, b in zip(points, direction, lo.tolist(), hi.tolist()):
+            point.viewing_direction, point.min_distance_m, point.max_distance_m = d, a, b
 
     def in_view(self, ids: np.ndarray, T_world_rect: np.ndarray, min_view_cos: float = 0.5,
                 margin_px: float = 0.0) -> np.ndarray:
@@ -320,13 +344,9 @@ class KeyframeMap:
 
     def sharing(self, ids: np.ndarray) -> dict[int, int]:
         """Key-frame -> how many of ``ids`` (a frame's map points) it observes."""
-        counts: dict[int, int] = {}
-        for pid in self.resolve(ids).tolist():
-            point = self.points.get(pid)
-            if point is not None:
-                for k in point.observations:
-                    counts[k] = counts.get(k, 0) + 1
-        return counts
+        points = self.points
+        return dict(Counter(chain.from_iterable(points[p].observations for p in self.resolve(ids).tolist()
+                                                if p in points)))
 
     def reference_keyframe(self, ids: np.ndarray) -> int | None:
         """The key-frame sharing most map points with a frame that tracks ``ids`` (ties: the newest)."""

@@ -154,6 +154,8 @@ class StereoOdometry:
         imu: the IMU model, required in stereo-inertial mode.
         gravity_samples: the first IMU samples, for the gravity direction (stereo-inertial); None uses the
             samples attached to the first frame within ``gravity_init_s`` before it.
+        clock: the clock of ``seconds`` (``time.thread_time`` measures this thread's CPU time, which a
+            shared machine does not inflate).
         front_end: a front end with ``process(frame, T_world_cam) -> FrameObservation``, ``camera``,
             ``T_cam0_rect`` and ``baseline_m`` (default: a :class:`StereoFrontEnd` of ``rig``).
 
@@ -164,11 +166,12 @@ class StereoOdometry:
 
     def __init__(self, rig: StereoRig, selector: Selector, config: OdometryConfig = OdometryConfig(), *,
                  imu: ImuModel | None = None, gravity_samples: ImuSamples | None = None,
-                 front_end=None, front_end_config: FrontEndConfig = FrontEndConfig()):
+                 front_end=None, front_end_config: FrontEndConfig = FrontEndConfig(), clock=time.perf_counter):
         if config.inertial and imu is None:
             raise InputError("odometry mode 'stereo-inertial' needs the IMU (imu0 with its sensor.yaml noise "
                              "densities); this sequence has none")
         self.config = config
+        self._clock = clock
         self.selector = selector
         self.front_end = front_end if front_end is not None else StereoFrontEnd(rig, front_end_config)
         self.camera = self.front_end.camera
@@ -218,20 +221,20 @@ class StereoOdometry:
 
     def process(self, frame: StereoFrame) -> list[FrameObservation]:
         """One frame through the loop; returns the observation the selector saw (with the estimated pose)."""
-        started = time.perf_counter()
+        started = self._clock()
         first = not self._t_ns
         if not first and frame.t_ns <= self._t_ns[-1]:
             raise InputError(f"odometry frame {frame.index}: time {frame.t_ns} ns does not follow the previous "
                              f"frame's {self._t_ns[-1]} ns")
         self._imu = concatenate_imu(self._imu, frame.imu)
         predicted = self._initial_pose(frame) if first else self._predict(frame.t_ns)
-        self.seconds["tracking"] += time.perf_counter() - started
+        self.seconds["tracking"] += self._clock() - started
 
-        started = time.perf_counter()
+        started = self._clock()
         obs = self.front_end.process(frame, predicted[0] @ self.T_body_cam0)
-        self.seconds["front_end"] += time.perf_counter() - started
+        self.seconds["front_end"] += self._clock() - started
 
-        started = time.perf_counter()
+        started = self._clock()
         record = _Frame(obs.index, obs.t_ns, np.asarray(obs.point_ids), np.asarray(obs.uv, float),
                         np.full(obs.num_points, np.nan) if obs.depth_m is None else np.asarray(obs.depth_m, float))
         self._row[obs.index] = len(self._t_ns)
@@ -242,20 +245,20 @@ class StereoOdometry:
         if first:
             self._anchor_of.append(obs.index)
             self._relative.append(np.eye(4))
-            self.seconds["tracking"] += time.perf_counter() - started
-            started = time.perf_counter()
+            self.seconds["tracking"] += self._clock() - started
+            started = self._clock()
             self._insert_keyframe(record, predicted[0])
-            self.seconds["local_mapping"] += time.perf_counter() - started
+            self.seconds["local_mapping"] += self._clock() - started
         else:
             self._track(record, *predicted)
-            self.seconds["tracking"] += time.perf_counter() - started
+            self.seconds["tracking"] += self._clock() - started
         T_world_body = self._world_pose(len(self._t_ns) - 1)
         obs = dataclasses.replace(obs, T_world_cam=T_world_body @ self.T_body_rect,
                                   map_counts=self._map_counts(record))
 
-        started = time.perf_counter()
+        started = self._clock()
         decisions = self.selector.process(obs)
-        self.seconds["selector"] += time.perf_counter() - started
+        self.seconds["selector"] += self._clock() - started
         self._apply(decisions)
         return [obs]
 
@@ -263,9 +266,9 @@ class StereoOdometry:
         """End of the stream: the selector's last decisions still refine the key-frames (later calls do nothing)."""
         if not self._finished:
             self._finished = True
-            started = time.perf_counter()
+            started = self._clock()
             decisions = self.selector.finish()
-            self.seconds["selector"] += time.perf_counter() - started
+            self.seconds["selector"] += self._clock() - started
             self._apply(decisions)
         return []
 
@@ -377,10 +380,10 @@ class StereoOdometry:
         self._anchor_of.append(record.index)
         self._relative.append(np.eye(4))
         self._keyframes[record.index] = Decision(record.index, record.t_ns, True, RECOVERY)
-        started = time.perf_counter()
+        started = self._clock()
         self._insert_keyframe(record, predicted)
-        self.seconds["local_mapping"] += time.perf_counter() - started
-        self.seconds["tracking"] -= time.perf_counter() - started
+        self.seconds["local_mapping"] += self._clock() - started
+        self.seconds["tracking"] -= self._clock() - started
 
     def _keyframe_motion(self, anchor: _Frame, record: _Frame) -> tuple[np.ndarray | None, str]:
         """``T_anchor_body_k`` from the stereo points of both key-frames, or None and why not."""
@@ -411,11 +414,11 @@ class StereoOdometry:
     # ------------------------------------------------------------------------------------------ key-frames
 
     def _apply(self, decisions: list[Decision]) -> None:
-        started = time.perf_counter()
+        started = self._clock()
         for decision in decisions:
             if decision.is_keyframe:
                 self._on_keyframe(decision)
-        self.seconds["local_mapping"] += time.perf_counter() - started
+        self.seconds["local_mapping"] += self._clock() - started
 
     def _on_keyframe(self, decision: Decision) -> None:
         k = decision.index

@@ -1,0 +1,123 @@
+"""Per-frame cost of the key-frame odometry on one core, split by stage, and its real-time factor.
+
+Runs :class:`~keyshot_torch.odometry.StereoOdometry` over a stereo EuRoC or synthetic world folder (752 x 480
+for the EuRoC-like worlds of ``configs/synth/euroc_*.yaml``) with OpenCV, torch and BLAS held to one thread,
+timing every stage with the calling thread's CPU clock (``time.thread_time``): on a shared machine that clock
+is not inflated by other processes, so the figures stand for one core of this machine. Image decoding (the
+source) is timed apart. Reported: the median, mean and 95th percentile of the per-frame total (front end +
+tracking + selector + local mapping), each stage's mean, and the real-time factor ``frame period / mean per-frame
+cost`` (above 1: faster than real time; EuRoC's 20 Hz gives a 50 ms budget). ``--profile FILE`` also writes a
+cProfile of the run (``python -m pstats FILE``).
+
+Run: ``.venv/bin/python benchmarks/bench_odometry_realtime.py WORLD [--frames 400] [--mode stereo-inertial]
+[--selector orbslam3] [--set tracking=local-map ...] [--json]``
+"""
+from __future__ import annotations
+
+import os
+
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from keyshot_torch.config import apply_overrides, from_dict, parse_overrides  # noqa: E402
+from keyshot_torch.evaluation.ate import ate  # noqa: E402
+from keyshot_torch.evaluation.odometry_run import selector_params_for_mode  # noqa: E402
+from keyshot_torch.odometry import OdometryConfig, StereoOdometry  # noqa: E402
+from keyshot_torch.odometry.backend import ImuModel  # noqa: E402
+from keyshot_torch.selectors import make_selector  # noqa: E402
+from keyshot_torch.sources.euroc import EurocSequence  # noqa: E402
+from keyshot_torch.stream import drive  # noqa: E402
+
+STAGES = ("front_end", "tracking", "selector", "local_mapping")
+
+
+def run(world: Path, frames: int | None, mode: str, selector_name: str, overrides: list[str],
+        profile: Path | None = None) -> dict:
+    """One timed run; returns the figures of the module docstring."""
+    cv2.setNumThreads(1)
+    try:
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    sequence = EurocSequence(world)
+    config = from_dict(OdometryConfig, apply_overrides({"mode": mode}, parse_overrides(overrides)))
+    imu = gravity = None
+    if sequence.T_body_imu is not None and len(sequence.imu):
+        imu = ImuModel(sequence.T_body_imu, sequence.imu_noise, config.gravity_m_s2)
+        t0 = int(sequence.cam0_t_ns[0])
+        gravity = sequence.imu.between(t0 - 1, t0 + int(config.gravity_init_s * 1e9))
+    selector = make_selector(selector_name, selector_params_for_mode(selector_name, None, config.mode))
+    odometry = StereoOdometry(sequence.rig, selector, config, imu=imu, gravity_samples=gravity,
+                              clock=time.thread_time)
+    per_frame: list[dict] = []
+    last = dict(odometry.seconds)
+
+    def each(item, outputs):
+        if item is None:
+            return
+        now = dict(odometry.seconds)
+        per_frame.append({key: now[key] - last[key] for key in STAGES})
+        last.update(now)
+
+    profiler = cProfile.Profile(time.thread_time) if profile is not None else None
+    if profiler is not None:
+        profiler.enable()
+    stream = drive(sequence.stereo_frames(0, frames, gray=True), odometry, each=each)
+    result = odometry.result()
+    if profiler is not None:
+        profiler.disable()
+        profiler.dump_stats(str(profile))
+    totals_ms = np.array([1e3 * sum(f.values()) for f in per_frame])
+    period_ms = 1e3 * float(np.median(np.diff(result.t_ns))) * 1e-9 if result.frames > 1 else float("nan")
+    figures = {
+        "world": str(world), "frames": result.frames, "mode": mode, "selector": selector_name,
+        "tracking": config.tracking, "local_ba": config.local_ba,
+        "ms_per_frame_median": float(np.median(totals_ms)), "ms_per_frame_mean": float(totals_ms.mean()),
+        "ms_per_frame_p95": float(np.percentile(totals_ms, 95)),
+        "stage_ms_mean": {key: 1e3 * sum(f[key] for f in per_frame) / len(per_frame) for key in STAGES},
+        "reading_ms_mean_wall": 1e3 * stream.read_s / max(stream.items, 1),
+        "frame_period_ms": period_ms, "real_time_factor": period_ms / float(totals_ms.mean()),
+        "keyframes": len(result.keyframes), "failures": len(result.failures), "map": result.map_stats,
+    }
+    if sequence.groundtruth is not None:
+        figures["ate_se3_m"] = ate(sequence.groundtruth, result.trajectory, "se3").rmse
+        figures["ate_sim3_m"] = ate(sequence.groundtruth, result.trajectory, "sim3").rmse
+    return figures
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("world", type=Path, help="a stereo EuRoC or synthetic world folder")
+    parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument("--mode", default="stereo-inertial", choices=("stereo", "stereo-inertial"))
+    parser.add_argument("--selector", default="orbslam3")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="an OdometryConfig field (repeatable)")
+    parser.add_argument("--profile", type=Path, default=None, help="write a cProfile of the run here")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    figures = run(args.world, args.frames, args.mode, args.selector, args.overrides, args.profile)
+    if args.json:
+        print(json.dumps(figures, indent=1))
+    else:
+        for key, value in figures.items():
+            print(f"{key:24s} {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -147,3 +147,34 @@ def test_the_three_second_rule_culls_only_old_keyframes_once_the_imu_is_initiali
                           recent=21, min_keyframes=21) == []
     # In stereo mode (no gap limit) the same small map loses a key-frame.
     assert cull_keyframes(_timed_map([0.01 * k for k in range(21)]), 20, {0, 20}, 0.9, 3, close) != []
+
+
+@pytest.mark.parametrize("local_ba", ["covisibility", "window"])
+def test_an_imu_gap_mid_run_is_flown_on_vision_and_recorded(local_ba):
+    n, gap = 40, (14, 27)  # no sample for 0.65 s, between frames 14 and 27
+    odometry = StereoOdometry(_rig(), AtFrames(set(range(3, n, 3))), _inertial_config(local_ba=local_ba),
+                              imu=_imu_model(), front_end=ExactFrontEnd())
+    frames = _imu_frames(n, gap)
+    result = odometry.run(frames)
+    assert not result.failures and _position_errors(result).max() < 2e-3
+    first_back = int(frames[gap[1] + 1].imu.t_ns[0])  # frame 27's own samples end exactly at its time
+    assert result.imu["gaps"] == [{"start_ns": T0_NS + gap[0] * DT_NS, "end_ns": first_back,
+                                   "seconds": pytest.approx(0.655)}]
+    # Frames 16..27 have no sample since their last key-frame (15, 18, ...): constant velocity. Frame 15 is still
+    # predicted from key-frame 12 by the samples up to frame 14. The key-frame pairs 15-18 .. 24-27 hold no
+    # sample: no IMU factor.
+    assert result.imu["frames_without_imu"] == 12
+    assert result.imu["keyframe_pairs_without_imu_factor"] == 4
+    # After the gap the IMU predicts again.
+    window = odometry.back_end.window if local_ba == "covisibility" else odometry.back_end
+    assert window.predict(_imu_frames(n + 1)[-1].imu, T0_NS + n * DT_NS) is not None
+    assert all(np.abs(kf.velocity - TRUE_VELOCITY).max() < 0.05 for kf in window.keyframes)
+
+
+def test_without_a_gap_nothing_is_recorded():
+    odometry = StereoOdometry(_rig(), AtFrames({3, 6}), _inertial_config(), imu=_imu_model(),
+                              front_end=ExactFrontEnd())
+    result = odometry.run(_imu_frames(9))
+    assert result.imu == {"gaps": [], "frames_without_imu": 0, "keyframe_pairs_without_imu_factor": 0}
+    stereo = StereoOdometry(_rig(), AtFrames({3}), OdometryConfig(tracking="local-map"), front_end=ExactFrontEnd())
+    assert stereo.run(_imu_frames(5)).imu == {}

@@ -13,7 +13,10 @@ into ``out_dir`` by an atomic rename, so a failed run leaves no partial output):
   few poses to align) those keys are null and ``note`` says why. Always: ``frames``, ``keyframes`` (count),
   ``keyframe_reasons``, ``tracking_failures`` (count) and ``failures`` (each with frame, stage, detail and
   recovery), ``map`` (``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` at
-  the end, ``map_points_culled``), and the run's settings; no wall-clock time, so two identical runs write
+  the end, ``map_points_culled``, ``observations_erased``, ``map_points_refound``), in stereo-inertial mode
+  ``imu`` (``gaps`` longer than ``imu_max_gap_s``, run vision-only: ``frames_without_imu``,
+  ``keyframe_pairs_without_imu_factor``; :attr:`~keyshot_torch.odometry.stereo_vo.OdometryResult.imu`), and
+  the run's settings; no wall-clock time, so two identical runs write
   identical files;
 * ``timing.json``: ``time_per_frame_ms`` ``{front_end, tracking, selector, local_mapping}``
   (:func:`odometry_timing`), the only output that differs between two identical runs;
@@ -107,6 +110,8 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
                "ate_keyframes": None, "rpe": None, "frames": result.frames, "keyframes": len(result.keyframes),
                "keyframe_reasons": reasons, "tracking_failures": len(result.failures),
                "failures": [f.to_dict() for f in result.failures], "map": dict(result.map_stats)}
+    if result.imu:
+        metrics["imu"] = dict(result.imu)
     if sequence.groundtruth is None:
         metrics["note"] = f"no ground truth ({sequence.mav0 / GROUNDTRUTH_DIR} is absent): ATE and RPE not computed"
         return metrics, None

@@ -19,6 +19,11 @@ changed.
   its tilt (roll, pitch) has a loose prior (``tilt_sigma_rad``), so the gravity direction is estimated with
   the biases; yaw and position are the gauge. Later windows hold the oldest key-frame's whole pose, and its
   velocity and biases by priors at their current estimates.
+* IMU gaps: two consecutive key-frames whose samples do not bridge them (:func:`imu_covers`: none at all, or
+  a stretch of more than ``imu_max_gap_s`` (0.5 s) without one) get no IMU factor (the later one's velocity and
+  biases are held by loose priors instead: vision only across the gap), and
+  :meth:`LocalBundleAdjustment.predict` declines to propagate over such samples, so the odometry predicts by
+  constant velocity until the samples return.
 
 Landmark estimates are kept between optimisations (initialised by triangulating their first window
 observation) and dropped when no window key-frame sees them.
@@ -94,6 +99,18 @@ def preintegrate(params, samples: ImuSamples, start_ns: int, end_ns: int,
             pim.integrateMeasurement(accel, gyro, dt)
         previous = stop
     return pim
+
+
+def largest_gap_ns(samples: ImuSamples, start_ns: int, end_ns: int) -> int:
+    """The longest time without an IMU sample in ``(start_ns, end_ns]``, counting both ends."""
+    t = samples.between(start_ns, end_ns).t_ns
+    return int(np.diff(np.r_[np.int64(start_ns), t, np.int64(end_ns)]).max())
+
+
+def imu_covers(samples: ImuSamples, start_ns: int, end_ns: int, max_gap_ns: int) -> bool:
+    """Whether the samples in ``(start_ns, end_ns]`` can bridge it: at least one, and no stretch without one
+    longer than ``max_gap_ns`` (the preintegration holds the last sample to the end)."""
+    return len(samples.between(start_ns, end_ns)) > 0 and largest_gap_ns(samples, start_ns, end_ns) <= max_gap_ns
 
 
 @dataclass
@@ -181,6 +198,8 @@ class LocalBundleAdjustment:
         self.landmarks: dict[int, np.ndarray] = {}
         self.first_index: int | None = None
         self.optimisations = 0
+        self.max_gap_ns = int(config.imu_max_gap_s * 1e9)
+        self.pairs_without_imu: set[tuple[int, int]] = set()  # key-frame pairs across an IMU gap
 
     # ------------------------------------------------------------------------------------------ insertion
 
@@ -212,7 +231,8 @@ class LocalBundleAdjustment:
         previous = self.keyframes[-1]
         dt = (keyframe.t_ns - previous.t_ns) * 1e-9
         keyframe.bias = previous.bias.copy()
-        if self.optimisations and dt > 0:
+        gap = not imu_covers(keyframe.imu, previous.t_ns, keyframe.t_ns, self.max_gap_ns)
+        if self.optimisations and dt > 0 and not gap:
             pim = preintegrate(self.imu_params, keyframe.imu, previous.t_ns, keyframe.t_ns, self._bias(previous))
             state = pim.predict(gtsam.NavState(gtsam.Pose3(previous.T_world_body), previous.velocity),
                                 self._bias(previous))
@@ -226,6 +246,8 @@ class LocalBundleAdjustment:
         if self.imu is None or not self.optimisations or not self.keyframes:
             return None
         last = self.keyframes[-1]
+        if not imu_covers(samples, last.t_ns, t_ns, self.max_gap_ns):
+            return None  # an IMU gap: the caller predicts by constant velocity
         bias = self._bias(last)
         pim = preintegrate(self.imu_params, samples, last.t_ns, t_ns, bias)
         state = pim.predict(gtsam.NavState(gtsam.Pose3(last.T_world_body), last.velocity), bias)
@@ -335,7 +357,16 @@ class LocalBundleAdjustment:
         graph.add(gtsam.PriorFactorConstantBias(
             B(anchor.index), gtsam.imuBias.ConstantBias(bias_prior[:3], bias_prior[3:]),
             gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.accel_bias_sigma), np.full(3, cfg.gyro_bias_sigma)])))
+        bias_noise = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.accel_bias_sigma),
+                                                            np.full(3, cfg.gyro_bias_sigma)])
         for previous, kf in zip(self.keyframes[:-1], self.keyframes[1:]):
+            if not imu_covers(kf.imu, previous.t_ns, kf.t_ns, self.max_gap_ns):
+                # No IMU factor across a gap: kf's velocity and biases are held loosely (vision only).
+                self.pairs_without_imu.add((previous.index, kf.index))
+                graph.add(gtsam.PriorFactorVector(V(kf.index), kf.velocity,
+                                                  gtsam.noiseModel.Isotropic.Sigma(3, cfg.velocity_sigma_m_s)))
+                graph.add(gtsam.PriorFactorConstantBias(B(kf.index), self._bias(previous), bias_noise))
+                continue
             pim = preintegrate(self.imu_params, kf.imu, previous.t_ns, kf.t_ns, self._bias(previous))
             graph.add(gtsam.CombinedImuFactor(X(previous.index), V(previous.index), X(kf.index), V(kf.index),
                                               B(previous.index), B(kf.index), pim))

@@ -81,7 +81,9 @@ class OdometryConfig:
     seconds of IMU samples (``gravity_m_s2`` in magnitude); the first key-frame's tilt has a prior of
     ``tilt_sigma_rad`` (its yaw and position are the gauge), its velocity ``velocity_sigma_m_s``, the biases
     start at zero with ``accel_bias_sigma`` and ``gyro_bias_sigma``. IMU noise densities come from the
-    sequence (imu0/sensor.yaml), times ``imu_noise_scale``.
+    sequence (imu0/sensor.yaml), times ``imu_noise_scale``. A stretch of more than ``imu_max_gap_s`` without
+    an IMU sample is a gap: vision only (constant-velocity prediction, no IMU factor across it) until the
+    samples return, recorded in the result (``OdometryResult.imu``).
     """
 
     mode: Mode = "stereo"
@@ -146,6 +148,7 @@ class OdometryConfig:
     accel_bias_sigma: float = 0.1
     gyro_bias_sigma: float = 0.01
     imu_noise_scale: float = 1.0
+    imu_max_gap_s: float = 0.5
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -198,7 +201,7 @@ class OdometryConfig:
                   ("gravity_m_s2", self.gravity_m_s2 > 0), ("gravity_init_s", self.gravity_init_s > 0),
                   ("tilt_sigma_rad", self.tilt_sigma_rad > 0), ("velocity_sigma_m_s", self.velocity_sigma_m_s > 0),
                   ("accel_bias_sigma", self.accel_bias_sigma > 0), ("gyro_bias_sigma", self.gyro_bias_sigma > 0),
-                  ("imu_noise_scale", self.imu_noise_scale > 0)]
+                  ("imu_noise_scale", self.imu_noise_scale > 0), ("imu_max_gap_s", self.imu_max_gap_s > 0)]
         bad = [name for name, ok in checks if not ok]
         if bad:
             raise InputError(f"OdometryConfig: out-of-range value for {', '.join(bad)}")

@@ -107,6 +107,10 @@ class OdometryResult:
         failures: every tracking failure, in frame order.
         seconds: total time spent in ``front_end``, ``tracking`` (prediction and the frame's pose),
             ``selector`` and ``local_mapping`` (key-frame motion, map insertion and bundle adjustment).
+        imu: stereo-inertial only (else empty): ``gaps`` (each ``start_ns``, ``end_ns``, ``seconds``: the IMU
+            stream's stretches longer than ``imu_max_gap_s`` without a sample; ``end_ns`` null for one still open
+            at the end), ``frames_without_imu`` (frames predicted by constant velocity after the IMU was in use,
+            because of a gap) and ``keyframe_pairs_without_imu_factor``.
         map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` of the
             map at the end, ``map_points_culled`` (recent-point culling) and ``observations_erased`` (the
             bundle adjustment's outliers) and ``map_points_refound`` (by projection) over the run.
@@ -118,6 +122,7 @@ class OdometryResult:
     failures: list[TrackingFailure]
     seconds: dict = field(default_factory=dict)
     map_stats: dict = field(default_factory=dict)
+    imu: dict = field(default_factory=dict)
 
     @property
     def frames(self) -> int:
@@ -209,6 +214,10 @@ class StereoOdometry:
         self._anchor: _Frame | None = None
         self._imu = ImuSamples.empty()  # samples after the anchor's time
         self._local_keyframes: list[int] = []  # the last tracked frame's local key-frames
+        self._last_imu_ns: int | None = None  # the newest IMU sample seen
+        self._imu_gaps: list[dict] = []
+        self._imu_used = False
+        self._frames_without_imu = 0
         self.refound = 0  # map points re-found by projection over the run
         self.seconds = {"front_end": 0.0, "tracking": 0.0, "selector": 0.0, "local_mapping": 0.0}
 
@@ -227,6 +236,8 @@ class StereoOdometry:
             raise InputError(f"odometry frame {frame.index}: time {frame.t_ns} ns does not follow the previous "
                              f"frame's {self._t_ns[-1]} ns")
         self._imu = concatenate_imu(self._imu, frame.imu)
+        if self.imu_model is not None:
+            self._watch_imu(frame)
         predicted = self._initial_pose(frame) if first else self._predict(frame.t_ns)
         self.seconds["tracking"] += self._clock() - started
 
@@ -281,8 +292,30 @@ class StereoOdometry:
                  "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map),
                  "map_points_culled": self.map.points_culled, "observations_erased": self.map.observations_erased,
                  "map_points_refound": self.refound}
+        imu = {}
+        if self.imu_model is not None:
+            gaps = list(self._imu_gaps)
+            if self._t_ns and self._last_imu_ns is not None and \
+                    self._t_ns[-1] - self._last_imu_ns > self.config.imu_max_gap_s * 1e9:
+                gaps.append({"start_ns": self._last_imu_ns, "end_ns": None,
+                             "seconds": (self._t_ns[-1] - self._last_imu_ns) * 1e-9})
+            pairs = getattr(self.back_end, "pairs_without_imu", None)
+            if pairs is None:
+                pairs = getattr(getattr(self.back_end, "window", None), "pairs_without_imu", set())
+            imu = {"gaps": gaps, "frames_without_imu": self._frames_without_imu,
+                   "keyframe_pairs_without_imu_factor": len(pairs)}
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
-                              dict(self.seconds), stats)
+                              dict(self.seconds), stats, imu)
+
+    def _watch_imu(self, frame: StereoFrame) -> None:
+        """Record a stretch of more than ``imu_max_gap_s`` without IMU samples when the samples return."""
+        if len(frame.imu) == 0:
+            return
+        first, last = int(frame.imu.t_ns[0]), int(frame.imu.t_ns[-1])
+        if self._last_imu_ns is not None and first - self._last_imu_ns > self.config.imu_max_gap_s * 1e9:
+            self._imu_gaps.append({"start_ns": self._last_imu_ns, "end_ns": first,
+                                   "seconds": (first - self._last_imu_ns) * 1e-9})
+        self._last_imu_ns = last
 
     # ------------------------------------------------------------------------------------------ poses
 
@@ -305,7 +338,10 @@ class StereoOdometry:
         if self.imu_model is not None:  # stereo-inertial: the back end predicts by the IMU
             T = self.back_end.predict(self._imu, t_ns)
             if T is not None:
+                self._imu_used = True
                 return T, "imu"
+            if self._imu_used:
+                self._frames_without_imu += 1
         last = self._world_pose(len(self._t_ns) - 1)
         if len(self._t_ns) < 2:
             return last, "constant-velocity"

@@ -143,12 +143,13 @@ class CovisibilityBundleAdjustment:
             values.insert(X(k), gtsam.Pose3(self._body_pose(k)))
         for pid, xyz in zip(point_ids.tolist(), world_map.positions(point_ids)):
             values.insert(L(pid), np.asarray(xyz, float))
-        keep = np.ones(len(rows), bool)
-        result = self._solve(self._graph(local, fixed, keyframe_of, point_of, observed, keep, values), values)
+        graph, first_row = self._graph(local, fixed, keyframe_of, point_of, observed, values)
+        result = self._solve(graph, values)
         if cfg.ba_outlier_pass:
-            keep = self._chi2(result, keyframe_of, point_of, observed) <= cfg.ba_outlier_chi2
-            if not keep.all():
-                graph = self._graph(local, fixed, keyframe_of, point_of, observed, keep, gtsam.Values())
+            outliers = np.flatnonzero(self._chi2(result, keyframe_of, point_of, observed) > cfg.ba_outlier_chi2)
+            if len(outliers):
+                for row in outliers.tolist():
+                    graph.remove(first_row + row)
                 result = self._solve(graph, result)
         self.optimisations += 1
 
@@ -169,17 +170,19 @@ class CovisibilityBundleAdjustment:
         world_map.update_geometry(self.landmarks)
         return updated
 
-    def _graph(self, local, fixed, keyframe_of, point_of, observed, keep, values) -> gtsam.NonlinearFactorGraph:
-        """The factors (observations where ``keep``); :meth:`_add_motion` inserts its variables into ``values``."""
+    def _graph(self, local, fixed, keyframe_of, point_of, observed, values) -> tuple[gtsam.NonlinearFactorGraph, int]:
+        """The factors, and the index of the first observation factor (observation i is factor ``first + i``, so
+        the outlier pass can remove it); :meth:`_add_motion` inserts its variables into ``values``."""
         cfg = self.config
         graph = gtsam.NonlinearFactorGraph()
         hold = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.anchor_sigma_rad), np.full(3, cfg.anchor_sigma_m)])
         for k in fixed:
             graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(self._body_pose(k)), hold))
-        for k, pid, (u, u_right, v) in zip(keyframe_of[keep].tolist(), point_of[keep].tolist(), observed[keep]):
+        first = graph.size()
+        for k, pid, (u, u_right, v) in zip(keyframe_of.tolist(), point_of.tolist(), observed.tolist()):
             graph.add(self.factors.factor(X(k), L(pid), u, u_right, v))
         self._add_motion(graph, values, local)
-        return graph
+        return graph, first
 
     def _solve(self, graph, values) -> gtsam.Values:
         params = gtsam.LevenbergMarquardtParams()

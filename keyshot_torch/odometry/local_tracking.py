@@ -7,12 +7,14 @@
    covisible neighbours of each (:meth:`~.map.KeyframeMap.local_keyframes`); the **reference key-frame** is the
    one sharing most points. The local key-frames' map points in view at the predicted pose
    (:meth:`~.map.KeyframeMap.in_view`) and the matched ones count as *visible* (``IncreaseVisible``).
-2. The pose: cv2.solvePnPRansac on the matches' world positions (:func:`~.motion.pnp_pose`), else the
-   prediction, then :func:`refine_pose` on all matches with the prediction as a prior.
+2. A first pose: cv2.solvePnPRansac on the matches' world positions (:func:`~.motion.pnp_pose`, which ends
+   with a Levenberg-Marquardt refinement on its inliers), else the prediction.
 3. **Re-finding by projection** (``refind_by_projection``, ORB-SLAM3's ``SearchLocalPoints``): the local map
    points in view that no tracked id matched (the tracker lost them, and the front end detected the corner
-   again under a new id) are projected with the refined pose and matched to the frame's points that are no
-   map point (:func:`search_by_projection`, ``refind_radius_px``); the pose is refined again on all matches.
+   again under a new id) are projected with that pose and matched to the frame's points that are no map point
+   (:func:`search_by_projection`, ``refind_radius_px``); then :func:`refine_pose` runs once on all matches
+   with the prediction as a prior (ORB-SLAM3 optimises twice, before and after the search; the PnP pose
+   stands in for the first optimisation here).
    The front end keeps no descriptor, so a match is accepted on geometry alone: the only candidate within the
    radius, the same stereo depth within ``refind_depth_ratio``, claimed by one point only; the chi-square
    rounds of the refinement then reject the wrong ones. A re-found inlier's track id becomes an alias of the
@@ -20,7 +22,7 @@
    lost at once), the previous frame's local key-frames are searched at the predicted pose, with twice the
    radius, before the pose is computed (ORB-SLAM3's ``TrackWithMotionModel`` projecting the last frame's
    points, with its wider window on few matches).
-4. The inliers are *found* (``IncreaseFound``) and are the frame's tracked map points.
+4. The refinement's inliers are *found* (``IncreaseFound``) and are the frame's tracked map points.
 
 :func:`refine_pose` is ORB-SLAM3's ``PoseOptimization`` in numpy: Gauss-Newton over the camera pose only
 (map points fixed), stereo residuals ``(u_left, v, u_right)`` for matches with a disparity and ``(u, v)`` for
@@ -132,9 +134,12 @@ def refine_pose(T_rect_world: np.ndarray, points_world: np.ndarray, uv: np.ndarr
                 error = np.r_[so3_log(R_delta), t - R_delta @ T_rect_world_prior[:3, 3]]
                 H = H + np.diag(prior_information)
                 g = g - prior_information * error
-            if not np.isfinite(H).all() or np.linalg.cond(H) > 1e12:
+            try:
+                step = np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
                 break
-            step = np.linalg.solve(H, g)
+            if not np.isfinite(step).all():
+                break
             R_step = so3_exp(step[:3])
             R, t = R_step @ R, R_step @ t + step[3:]
             if np.linalg.norm(step) < 1e-6:
@@ -235,20 +240,18 @@ def track_local_map(world_map: KeyframeMap, ids: np.ndarray, uv: np.ndarray, dep
     pnp = pnp_pose(xyz, uv[rows], c.K, config.pnp_reprojection_px, config.pnp_iterations,
                    config.ransac_confidence, config.min_track_inliers)
     start = pnp.T_cam_ref if pnp is not None else T_rect_world_predicted
-    T_rect_world, inliers = refine_pose(start, xyz, uv[rows], u_right[rows], c, world_map.baseline_m, config,
-                                        T_rect_world_predicted)
-    if config.refind_by_projection:  # the local points still missing, at the refined pose
+    if config.refind_by_projection:  # the local points still missing, at the PnP pose (else the prediction)
         taken = np.zeros(len(ids), bool)
         taken[rows] = True
         missing = seen[~np.isin(seen, pids)]
-        found_rows, found_ids = search_by_projection(world_map, missing, _inverse(T_rect_world), uv, depth_m,
+        found_rows, found_ids = search_by_projection(world_map, missing, _inverse(start), uv, depth_m,
                                                      np.flatnonzero(~taken & ~is_map), config.refind_radius_px,
                                                      config.refind_depth_ratio)
         if len(found_rows):
             rows, pids = np.r_[rows, found_rows], np.r_[pids, found_ids]
             xyz = np.vstack([xyz, world_map.positions(found_ids)])
-            T_rect_world, inliers = refine_pose(T_rect_world, xyz, uv[rows], u_right[rows], c, world_map.baseline_m,
-                                                config, T_rect_world_predicted)
+    T_rect_world, inliers = refine_pose(start, xyz, uv[rows], u_right[rows], c, world_map.baseline_m, config,
+                                        T_rect_world_predicted)
     if inliers.sum() < config.min_track_inliers:
         return (f"pose on the local map ({len(local)} key-frames, reference {reference}) has "
                 f"{int(inliers.sum())} inliers among {len(rows)} matches (need {config.min_track_inliers})")

@@ -94,7 +94,7 @@ def test_a_frame_out_of_its_last_keyframe_view_is_tracked_on_older_keyframes(bac
     culled = odometry.map.points_culled  # key-frame 0's points that key-frame 5 did not see, at key-frame 10
     assert result.map_stats == {"keyframes_inserted": 3, "keyframes_culled": 0, "keyframes_alive": 3,
                                 "map_points": len(odometry.map), "map_points_culled": culled,
-                                "observations_erased": 0, "map_points_refound": 0} and culled > 0
+                                "observations_erased": 0, "map_points_refound": 0, "relocalisations": 0} and culled > 0
     # Frame 20 sees nothing of key-frame 10: its reference is an older key-frame, reached through the map.
     record = odometry._recent[20]
     assert record.reference in (0, 5) and record.tracked.sum() > 150

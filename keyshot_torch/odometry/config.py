@@ -43,7 +43,11 @@ class OdometryConfig:
     ``refine_iterations`` Gauss-Newton steps at ``pixel_sigma``, with the prediction as a prior of
     ``prior_sigma_rad`` and ``prior_sigma_m``; ``refind_by_projection`` re-finds local map points whose track
     was lost by projection (the only unassociated point within ``refind_radius_px``, stereo depth within
-    ``refind_depth_ratio``); ``keyframe_pose`` chooses a new key-frame's pose guess:
+    ``refind_depth_ratio``; after every track was lost, only when at least ``refind_lost_min_share`` of the
+    points in view are re-found); ``relocalise`` (:mod:`.relocalisation`) tries, on a tracking loss, the stored
+    key-frames' ORB descriptors (ratio ``reloc_ratio``, Hamming at most ``reloc_max_hamming``, the best
+    ``reloc_max_candidates`` key-frames) and PnP with ``reloc_min_inliers`` inliers before a recovery
+    key-frame; ``keyframe_pose`` chooses a new key-frame's pose guess:
     "motion" (the key-frame to key-frame motion below) or "tracked" (its tracked pose). ``cull_map_points``
     runs ORB-SLAM3's recent map-point culling after each key-frame (found ratio below
     ``min_found_ratio``, or at most ``max_cull_observations`` observations two key-frames after creation).
@@ -111,6 +115,12 @@ class OdometryConfig:
     refind_by_projection: bool = True
     refind_radius_px: float = 3.0
     refind_depth_ratio: float = 0.1
+    refind_lost_min_share: float = 0.5
+    relocalise: bool = True
+    reloc_min_inliers: int = 30
+    reloc_ratio: float = 0.8
+    reloc_max_hamming: int = 50
+    reloc_max_candidates: int = 10
     cull_map_points: bool = True
     min_found_ratio: float = 0.25
     max_cull_observations: int = 3
@@ -185,7 +195,11 @@ class OdometryConfig:
                   ("cull_inertial_gap_s", self.cull_inertial_gap_s > 0),
                   ("cull_old_gap_s", self.cull_old_gap_s > 0), ("cull_recent_keyframes", self.cull_recent_keyframes >= 2),
                   ("imu_init_keyframes", self.imu_init_keyframes >= 1), ("imu_init_s", self.imu_init_s >= 0),
+                  ("reloc_min_inliers", self.reloc_min_inliers >= 6), ("reloc_ratio", 0 < self.reloc_ratio <= 1),
+                  ("reloc_max_hamming", 0 < self.reloc_max_hamming <= 256),
+                  ("reloc_max_candidates", self.reloc_max_candidates >= 1),
                   ("refind_radius_px", self.refind_radius_px > 0), ("refind_depth_ratio", self.refind_depth_ratio > 0),
+                  ("refind_lost_min_share", 0 <= self.refind_lost_min_share <= 1),
                   ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),

@@ -21,7 +21,9 @@
    map point (:meth:`~.map.KeyframeMap.alias`). When fewer than ``min_track_matches`` ids match (every track
    lost at once), the previous frame's local key-frames are searched at the predicted pose, with twice the
    radius, before the pose is computed (ORB-SLAM3's ``TrackWithMotionModel`` projecting the last frame's
-   points, with its wider window on few matches).
+   points, with its wider window on few matches); without descriptors a wrong prediction can still find a
+   few chance matches, so that search counts only when it re-finds at least ``refind_lost_min_share`` of the
+   points in view (a right prediction re-finds most of them).
 4. The refinement's inliers are *found* (``IncreaseFound``) and are the frame's tracked map points.
 
 :func:`refine_pose` is ORB-SLAM3's ``PoseOptimization`` in numpy: Gauss-Newton over the camera pose only
@@ -230,7 +232,8 @@ def track_local_map(world_map: KeyframeMap, ids: np.ndarray, uv: np.ndarray, dep
         found_rows, found_ids = search_by_projection(world_map, seen, T_world_rect_predicted, uv, depth_m,
                                                      np.flatnonzero(~is_map), 2 * config.refind_radius_px,
                                                      config.refind_depth_ratio)
-        rows, pids = np.r_[rows, found_rows], np.r_[pids, found_ids]
+        if len(found_rows) >= config.refind_lost_min_share * len(seen):  # else the prediction is off
+            rows, pids = np.r_[rows, found_rows], np.r_[pids, found_ids]
     if len(rows) < config.min_track_matches:
         return (f"{len(rows)} map points tracked (need {config.min_track_matches}); reference key-frame "
                 f"{reference}")

@@ -35,7 +35,10 @@ Tracking loss. A frame with fewer than ``min_track_matches`` key-frame points, o
 (constant velocity, or IMU) and the odometry re-initialises there: the frame becomes a key-frame with reason
 ``"recovery"`` (with that predicted pose), the anchor of the next frames. A selector's own key-frame history
 is not told about it; a late decision for a frame before a recovery key-frame is still reported as a key-frame
-but no longer re-anchors. A key-frame whose motion from the previous one cannot be computed (fewer than
+but no longer re-anchors. With local-map tracking a failed frame first tries **relocalisation** against the
+stored key-frames (:mod:`.relocalisation`: ORB descriptors of each key-frame's map points, PnP); a relocalised
+frame keeps its found pose, its matched ids become aliases of the map points, and it is recorded in
+``map_stats["relocalisations"]`` instead of a failure. A key-frame whose motion from the previous one cannot be computed (fewer than
 ``min_keyframe_matches`` common stereo points, or too few rigid inliers) is a failure of stage ``"keyframe"``:
 its pose is then its tracked (PnP) pose.
 """
@@ -61,6 +64,7 @@ from .inertial_covisibility_ba import InertialCovisibilityBundleAdjustment
 from .keyframe_culling import CulledKeyframe, cull_keyframes
 from .local_tracking import LocalMapTrack, track_local_map
 from .map import KeyframeMap
+from .relocalisation import KeyframeDescriptors, relocalise
 from .motion import essential_inliers, pnp_pose, rigid_motion_ransac
 
 RECOVERY = "recovery"
@@ -95,6 +99,7 @@ class _Frame:
     depth_m: np.ndarray
     tracked: np.ndarray | None = None  # (K,) bool map-point inliers (local-map tracking)
     reference: int = -1  # the reference key-frame (local-map tracking)
+    image: np.ndarray | None = None  # the rectified left image (relocalisation)
 
 
 @dataclass(frozen=True)
@@ -113,7 +118,8 @@ class OdometryResult:
             because of a gap) and ``keyframe_pairs_without_imu_factor``.
         map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` of the
             map at the end, ``map_points_culled`` (recent-point culling) and ``observations_erased`` (the
-            bundle adjustment's outliers) and ``map_points_refound`` (by projection) over the run.
+            bundle adjustment's outliers), ``map_points_refound`` (by projection) and ``relocalisations`` over
+            the run.
     """
 
     t_ns: np.ndarray
@@ -178,7 +184,12 @@ class StereoOdometry:
         self.config = config
         self._clock = clock
         self.selector = selector
+        self.relocalises = config.tracking == "local-map" and config.relocalise
+        if self.relocalises:  # the key-frames' descriptors need the images
+            front_end_config = dataclasses.replace(front_end_config, keep_image=True)
         self.front_end = front_end if front_end is not None else StereoFrontEnd(rig, front_end_config)
+        self.descriptors = KeyframeDescriptors()
+        self.relocalisations: list[dict] = []
         self.camera = self.front_end.camera
         self.baseline_m = float(self.front_end.baseline_m)
         self.T_body_cam0 = np.asarray(rig.left.T_body_cam, float)
@@ -247,7 +258,8 @@ class StereoOdometry:
 
         started = self._clock()
         record = _Frame(obs.index, obs.t_ns, np.asarray(obs.point_ids), np.asarray(obs.uv, float),
-                        np.full(obs.num_points, np.nan) if obs.depth_m is None else np.asarray(obs.depth_m, float))
+                        np.full(obs.num_points, np.nan) if obs.depth_m is None else np.asarray(obs.depth_m, float),
+                        image=obs.image if self.relocalises and obs.image is not None and obs.image.ndim == 2 else None)
         self._row[obs.index] = len(self._t_ns)
         self._t_ns.append(int(obs.t_ns))
         self._recent[obs.index] = record
@@ -291,7 +303,7 @@ class StereoOdometry:
         stats = {"keyframes_inserted": self.map.inserted, "keyframes_culled": self.map.culled,
                  "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map),
                  "map_points_culled": self.map.points_culled, "observations_erased": self.map.observations_erased,
-                 "map_points_refound": self.refound}
+                 "map_points_refound": self.refound, "relocalisations": len(self.relocalisations)}
         imu = {}
         if self.imu_model is not None:
             gaps = list(self._imu_gaps)
@@ -401,14 +413,37 @@ class StereoOdometry:
         if isinstance(track, LocalMapTrack):
             self._local_keyframes = track.local_keyframes
             self.refound += track.refound
+            record.tracked, record.reference = track.tracked, track.reference
+            T_world_rect = track.T_world_rect
         else:
-            record.tracked = np.zeros(len(record.ids), bool)
-            self._recover(record, predicted, how, track)
-            return
-        record.tracked, record.reference = track.tracked, track.reference
-        T_world_body = track.T_world_rect @ self.T_rect_body
+            T_world_rect = self._relocalise(record, track)
+            if T_world_rect is None:
+                record.tracked = np.zeros(len(record.ids), bool)
+                self._recover(record, predicted, how, track)
+                return
+        T_world_body = T_world_rect @ self.T_rect_body
         self._anchor_of.append(self._anchor.index)
         self._relative.append(_inverse(self._keyframe_pose[self._anchor.index]) @ T_world_body)
+
+    def _relocalise(self, record: _Frame, why: str) -> np.ndarray | None:
+        """After a local-map tracking failure: the frame's ``T_world_rect`` found against the stored key-frames
+        (:mod:`.relocalisation`), its matched ids aliased to their map points, or None."""
+        if not self.relocalises or record.image is None:
+            return None
+        found = relocalise(self.map, self.descriptors, record.image, record.uv, self.config)
+        if found is None:
+            return None
+        for row, pid in zip(found.rows.tolist(), found.point_ids.tolist()):
+            track_id = int(record.ids[row])
+            if track_id != pid and track_id not in self.map.points and track_id not in self.map.aliases:
+                self.map.alias(track_id, pid)
+        record.tracked = np.zeros(len(record.ids), bool)
+        record.tracked[found.rows] = True
+        record.reference = found.keyframe
+        self._local_keyframes = [found.keyframe] + self.map.best_covisible(found.keyframe, self.config.local_neighbours)
+        self.relocalisations.append({"frame_index": record.index, "keyframe": found.keyframe,
+                                     "inliers": len(found.rows), "after": why})
+        return _inverse(found.T_rect_world)
 
     def _recover(self, record: _Frame, predicted: np.ndarray, how: str, detail: str) -> None:
         """A tracking failure: the frame becomes a recovery key-frame at the predicted pose."""
@@ -494,6 +529,8 @@ class StereoOdometry:
         self._keyframe_pose[record.index] = keyframe.T_world_body
         self.map.add_keyframe(record.index, record.t_ns, keyframe.T_world_body @ self.T_body_rect, record.ids,
                               record.uv, disparity, record.tracked)
+        if self.relocalises and record.image is not None:
+            self.descriptors.add(record.index, record.image, self.map.resolve(record.ids), record.uv)
         if self.config.tracking == "local-map" and self.config.cull_map_points:
             self.map.cull_recent_points(self.config.min_found_ratio, self.config.max_cull_observations)
         for index, T in self.back_end.add_keyframe(keyframe).items():
@@ -530,6 +567,7 @@ class StereoOdometry:
                                 old_gap_ns, cfg.cull_recent_keyframes, cfg.cull_recent_keyframes)
         for item in culled:
             self.back_end.remove_keyframe(item.index)
+            self.descriptors.remove(item.index)
             # The exact matrix inverse (not the rigid one): W = T_neighbour (T_neighbour^-1 W) to rounding, even
             # for rotations a few 1e-12 off orthonormal, so repeated re-anchoring does not accumulate error.
             T_neighbour_world = np.linalg.inv(self._keyframe_pose[item.neighbour])

@@ -101,6 +101,7 @@ def test_the_outlier_pass_erases_the_wrong_observations_and_keeps_the_pose():
     assert all(len(world_map.points[pid].observations) == 3 for pid in wrong.tolist())
 
 
+@pytest.mark.slow  # about 14 s: a map needs more than 21 key-frames before inertial culling starts
 def test_culling_in_a_stereo_inertial_run_keeps_the_imu_chain_consistent():
     n = 48
     odometry = StereoOdometry(_rig(), AtFrames(set(range(2, n, 2))), _inertial_config(), imu=_imu_model(),

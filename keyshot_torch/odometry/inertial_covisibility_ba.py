@@ -72,6 +72,11 @@ class InertialCovisibilityBundleAdjustment(CovisibilityBundleAdjustment):
     def keyframes(self) -> list[KeyframeData]:
         return self.window.keyframes
 
+    @property
+    def pairs_without_imu(self) -> set:
+        """Key-frame pairs that got no IMU factor (an IMU gap between them)."""
+        return self.window.pairs_without_imu
+
     def _local_keyframes(self, index: int) -> list[int]:
         return [kf.index for kf in reversed(self.window.keyframes)]
 

@@ -60,6 +60,7 @@ from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdju
                       gravity_aligned_rotation)
 from .config import OdometryConfig
 from .covisibility_ba import CovisibilityBundleAdjustment
+from .imu_gaps import ImuGaps
 from .inertial_covisibility_ba import InertialCovisibilityBundleAdjustment
 from .keyframe_culling import CulledKeyframe, cull_keyframes
 from .local_tracking import LocalMapTrack, track_local_map
@@ -225,10 +226,7 @@ class StereoOdometry:
         self._anchor: _Frame | None = None
         self._imu = ImuSamples.empty()  # samples after the anchor's time
         self._local_keyframes: list[int] = []  # the last tracked frame's local key-frames
-        self._last_imu_ns: int | None = None  # the newest IMU sample seen
-        self._imu_gaps: list[dict] = []
-        self._imu_used = False
-        self._frames_without_imu = 0
+        self.imu_gaps = ImuGaps(config.imu_max_gap_s)
         self.refound = 0  # map points re-found by projection over the run
         self.seconds = {"front_end": 0.0, "tracking": 0.0, "selector": 0.0, "local_mapping": 0.0}
 
@@ -248,7 +246,7 @@ class StereoOdometry:
                              f"frame's {self._t_ns[-1]} ns")
         self._imu = concatenate_imu(self._imu, frame.imu)
         if self.imu_model is not None:
-            self._watch_imu(frame)
+            self.imu_gaps.observe(frame.imu)
         predicted = self._initial_pose(frame) if first else self._predict(frame.t_ns)
         self.seconds["tracking"] += self._clock() - started
 
@@ -306,28 +304,10 @@ class StereoOdometry:
                  "map_points_refound": self.refound, "relocalisations": len(self.relocalisations)}
         imu = {}
         if self.imu_model is not None:
-            gaps = list(self._imu_gaps)
-            if self._t_ns and self._last_imu_ns is not None and \
-                    self._t_ns[-1] - self._last_imu_ns > self.config.imu_max_gap_s * 1e9:
-                gaps.append({"start_ns": self._last_imu_ns, "end_ns": None,
-                             "seconds": (self._t_ns[-1] - self._last_imu_ns) * 1e-9})
-            pairs = getattr(self.back_end, "pairs_without_imu", None)
-            if pairs is None:
-                pairs = getattr(getattr(self.back_end, "window", None), "pairs_without_imu", set())
-            imu = {"gaps": gaps, "frames_without_imu": self._frames_without_imu,
-                   "keyframe_pairs_without_imu_factor": len(pairs)}
+            pairs = getattr(self.back_end, "pairs_without_imu", set())
+            imu = self.imu_gaps.summary(self._t_ns[-1] if self._t_ns else None, len(pairs))
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
                               dict(self.seconds), stats, imu)
-
-    def _watch_imu(self, frame: StereoFrame) -> None:
-        """Record a stretch of more than ``imu_max_gap_s`` without IMU samples when the samples return."""
-        if len(frame.imu) == 0:
-            return
-        first, last = int(frame.imu.t_ns[0]), int(frame.imu.t_ns[-1])
-        if self._last_imu_ns is not None and first - self._last_imu_ns > self.config.imu_max_gap_s * 1e9:
-            self._imu_gaps.append({"start_ns": self._last_imu_ns, "end_ns": first,
-                                   "seconds": (first - self._last_imu_ns) * 1e-9})
-        self._last_imu_ns = last
 
     # ------------------------------------------------------------------------------------------ poses
 
@@ -349,11 +329,9 @@ class StereoOdometry:
         """The pose guess of a new frame: IMU propagation when available, else constant velocity."""
         if self.imu_model is not None:  # stereo-inertial: the back end predicts by the IMU
             T = self.back_end.predict(self._imu, t_ns)
+            self.imu_gaps.predicted(T is not None)
             if T is not None:
-                self._imu_used = True
                 return T, "imu"
-            if self._imu_used:
-                self._frames_without_imu += 1
         last = self._world_pose(len(self._t_ns) - 1)
         if len(self._t_ns) < 2:
             return last, "constant-velocity"

@@ -6,11 +6,13 @@ timing every stage with the calling thread's CPU clock (``time.thread_time``): o
 is not inflated by other processes, so the figures stand for one core of this machine. Image decoding (the
 source) is timed apart. Reported: the median, mean and 95th percentile of the per-frame total (front end +
 tracking + selector + local mapping), each stage's mean, and the real-time factor ``frame period / mean per-frame
-cost`` (above 1: faster than real time; EuRoC's 20 Hz gives a 50 ms budget). ``--profile FILE`` also writes a
-cProfile of the run (``python -m pstats FILE``).
+cost`` (above 1: faster than real time; EuRoC's 20 Hz gives a 50 ms budget). The absolute figures still move
+with the machine's load (hyper-threads and caches are shared); ``--baseline KEY=VALUE`` runs a second
+configuration in lock-step, frame by frame in the same process, and reports the per-stage ratios, which do
+not. ``--profile FILE`` also writes a cProfile of the run in CPU time (``python -m pstats FILE``).
 
 Run: ``.venv/bin/python benchmarks/bench_odometry_realtime.py WORLD [--frames 400] [--mode stereo-inertial]
-[--selector orbslam3] [--set tracking=local-map ...] [--json]``
+[--selector orbslam3] [--set tracking=local-map ...] [--baseline tracking=last-keyframe] [--json]``
 """
 from __future__ import annotations
 
@@ -44,16 +46,7 @@ from keyshot_torch.stream import drive  # noqa: E402
 STAGES = ("front_end", "tracking", "selector", "local_mapping")
 
 
-def run(world: Path, frames: int | None, mode: str, selector_name: str, overrides: list[str],
-        profile: Path | None = None) -> dict:
-    """One timed run; returns the figures of the module docstring."""
-    cv2.setNumThreads(1)
-    try:
-        import torch
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-    sequence = EurocSequence(world)
+def _odometry(sequence: EurocSequence, mode: str, selector_name: str, overrides: list[str]) -> StereoOdometry:
     config = from_dict(OdometryConfig, apply_overrides({"mode": mode}, parse_overrides(overrides)))
     imu = gravity = None
     if sequence.T_body_imu is not None and len(sequence.imu):
@@ -61,41 +54,83 @@ def run(world: Path, frames: int | None, mode: str, selector_name: str, override
         t0 = int(sequence.cam0_t_ns[0])
         gravity = sequence.imu.between(t0 - 1, t0 + int(config.gravity_init_s * 1e9))
     selector = make_selector(selector_name, selector_params_for_mode(selector_name, None, config.mode))
-    odometry = StereoOdometry(sequence.rig, selector, config, imu=imu, gravity_samples=gravity,
-                              clock=time.thread_time)
-    per_frame: list[dict] = []
-    last = dict(odometry.seconds)
+    return StereoOdometry(sequence.rig, selector, config, imu=imu, gravity_samples=gravity, clock=time.thread_time)
 
-    def each(item, outputs):
-        if item is None:
-            return
-        now = dict(odometry.seconds)
-        per_frame.append({key: now[key] - last[key] for key in STAGES})
-        last.update(now)
 
-    profiler = cProfile.Profile(time.thread_time) if profile is not None else None
-    if profiler is not None:
-        profiler.enable()
-    stream = drive(sequence.stereo_frames(0, frames, gray=True), odometry, each=each)
+class LockStep:
+    """A stage feeding every frame to each odometry in turn, recording each one's per-frame stage times, so
+    that configurations compared in one run meet the same machine load frame by frame."""
+
+    latency = 0
+
+    def __init__(self, odometries: list[StereoOdometry]):
+        self.odometries = odometries
+        self.per_frame: list[list[dict]] = [[] for _ in odometries]
+
+    def process(self, frame) -> list:
+        for odometry, times in zip(self.odometries, self.per_frame):
+            before = dict(odometry.seconds)
+            odometry.process(frame)
+            times.append({key: odometry.seconds[key] - before[key] for key in STAGES})
+        return []
+
+    def finish(self) -> list:
+        for odometry in self.odometries:
+            odometry.finish()
+        return []
+
+
+def _figures(sequence: EurocSequence, odometry: StereoOdometry, per_frame: list[dict]) -> dict:
     result = odometry.result()
-    if profiler is not None:
-        profiler.disable()
-        profiler.dump_stats(str(profile))
     totals_ms = np.array([1e3 * sum(f.values()) for f in per_frame])
     period_ms = 1e3 * float(np.median(np.diff(result.t_ns))) * 1e-9 if result.frames > 1 else float("nan")
+    config = odometry.config
     figures = {
-        "world": str(world), "frames": result.frames, "mode": mode, "selector": selector_name,
+        "frames": result.frames, "mode": config.mode, "selector": odometry.selector.name,
         "tracking": config.tracking, "local_ba": config.local_ba,
         "ms_per_frame_median": float(np.median(totals_ms)), "ms_per_frame_mean": float(totals_ms.mean()),
         "ms_per_frame_p95": float(np.percentile(totals_ms, 95)),
         "stage_ms_mean": {key: 1e3 * sum(f[key] for f in per_frame) / len(per_frame) for key in STAGES},
-        "reading_ms_mean_wall": 1e3 * stream.read_s / max(stream.items, 1),
         "frame_period_ms": period_ms, "real_time_factor": period_ms / float(totals_ms.mean()),
         "keyframes": len(result.keyframes), "failures": len(result.failures), "map": result.map_stats,
     }
     if sequence.groundtruth is not None:
         figures["ate_se3_m"] = ate(sequence.groundtruth, result.trajectory, "se3").rmse
         figures["ate_sim3_m"] = ate(sequence.groundtruth, result.trajectory, "sim3").rmse
+    return figures
+
+
+def run(world: Path, frames: int | None, mode: str, selector_name: str, overrides: list[str],
+        profile: Path | None = None, baseline: list[str] | None = None) -> dict:
+    """One timed run (and, with ``baseline`` overrides, a second configuration in lock-step with it); returns
+    the figures of the module docstring, the baseline's under ``baseline`` with the per-stage ratios."""
+    cv2.setNumThreads(1)
+    try:
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    sequence = EurocSequence(world)
+    odometries = [_odometry(sequence, mode, selector_name, overrides)]
+    if baseline is not None:
+        odometries.append(_odometry(sequence, mode, selector_name, baseline))
+    stage = LockStep(odometries)
+    profiler = cProfile.Profile(time.thread_time) if profile is not None else None
+    if profiler is not None:
+        profiler.enable()
+    stream = drive(sequence.stereo_frames(0, frames, gray=True), stage)
+    if profiler is not None:
+        profiler.disable()
+        profiler.dump_stats(str(profile))
+    figures = {"world": str(world), **_figures(sequence, odometries[0], stage.per_frame[0]),
+               "reading_ms_mean_wall": 1e3 * stream.read_s / max(stream.items, 1)}
+    if baseline is not None:
+        other = _figures(sequence, odometries[1], stage.per_frame[1])
+        figures["baseline"] = other
+        figures["ratio_to_baseline"] = {
+            key: figures["stage_ms_mean"][key] / max(other["stage_ms_mean"][key], 1e-9) for key in STAGES}
+        figures["ratio_to_baseline"]["median"] = figures["ms_per_frame_median"] / other["ms_per_frame_median"]
+        figures["ratio_to_baseline"]["mean"] = figures["ms_per_frame_mean"] / other["ms_per_frame_mean"]
     return figures
 
 
@@ -107,10 +142,13 @@ def main(argv=None) -> int:
     parser.add_argument("--selector", default="orbslam3")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="an OdometryConfig field (repeatable)")
+    parser.add_argument("--baseline", action="append", default=None, metavar="KEY=VALUE",
+                        help="also run this configuration (OdometryConfig overrides, repeatable) in lock-step and "
+                             "report the ratios")
     parser.add_argument("--profile", type=Path, default=None, help="write a cProfile of the run here")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    figures = run(args.world, args.frames, args.mode, args.selector, args.overrides, args.profile)
+    figures = run(args.world, args.frames, args.mode, args.selector, args.overrides, args.profile, args.baseline)
     if args.json:
         print(json.dumps(figures, indent=1))
     else:

@@ -160,7 +160,8 @@ def test_a_late_selector_re_anchors_at_the_decided_frame():
 def test_missing_depth_and_lost_tracks_are_reported_failures_not_exceptions():
     front_end = ExactFrontEnd(no_depth={3}, lost_at=9)
     result = StereoOdometry(_rig(), make_selector("interval", {"every_frames": 3}),
-                            OdometryConfig(back_end="closed-form"), front_end=front_end).run(_frames(13))
+                            OdometryConfig(back_end="closed-form", tracking="last-keyframe"),
+                            front_end=front_end).run(_frames(13))
     got = [(f.frame_index, f.stage, f.recovery) for f in result.failures]
     # Key-frame 3 has no stereo points: no key-frame motion (its PnP pose is used); frame 4 then has no 3D
     # points to track against: a recovery key-frame at the constant-velocity pose. Frame 9 lost every track.
@@ -171,6 +172,13 @@ def test_missing_depth_and_lost_tracks_are_reported_failures_not_exceptions():
     assert reasons[4] == "recovery" and reasons[9] == "interval"  # 9 is also the selector's key-frame
     assert result.frames == 13
     assert _position_errors(result).max() < 1e-3  # constant velocity is exact on this trajectory
+    # On the local map the same frames are tracked: key-frame 3's pose is its tracked one, frame 4 sees the map
+    # points of key-frame 0, and frame 9's lost tracks are found again by projection.
+    on_map = StereoOdometry(_rig(), make_selector("interval", {"every_frames": 3}),
+                            OdometryConfig(back_end="closed-form"), front_end=ExactFrontEnd(no_depth={3}, lost_at=9)
+                            ).run(_frames(13))
+    assert on_map.failures == [] and on_map.map_stats["map_points_refound"] > 100
+    assert _position_errors(on_map).max() < 1e-3
 
 
 def test_a_selector_needing_normals_with_a_front_end_without_them_is_a_clear_error():

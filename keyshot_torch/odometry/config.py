@@ -30,12 +30,14 @@ class OdometryConfig:
     ``disparity_sigma_px`` is the stereo matching noise that sets each point's depth uncertainty
     ``sigma_z = z^2 / (fx b) * disparity_sigma_px``.
 
-    Tracking (non-key frames, PnP against the last key-frame): a frame needs ``min_track_matches`` key-frame
+    Tracking with ``tracking="last-keyframe"`` (non-key frames, PnP against the last key-frame): a frame needs ``min_track_matches`` key-frame
     points with a 3D position among its tracked points and ``min_track_inliers`` PnP inliers within
     ``pnp_reprojection_px``; ``pnp_iterations`` and ``ransac_confidence`` drive cv2.solvePnPRansac.
 
-    Tracking against the local map (``tracking="local-map"``, :mod:`.local_tracking`; "last-keyframe" is the PnP
-    against the last key-frame above, with the selector's own count model): the local key-frames are those
+    Tracking against the local map (``tracking="local-map"``, the default, :mod:`.local_tracking`; it was as
+    accurate or better than "last-keyframe" on held-out synthetic EuRoC-like flights, see the architecture
+    notes; "last-keyframe" is the PnP against the last key-frame above, with the selector's own count model;
+    the thresholds above apply to both): the local key-frames are those
     sharing map points with the frame plus ``local_neighbours`` best covisible ones each, at most
     ``max_local_keyframes``; key-frames sharing ``min_covisible`` points are covisible; a map point is in view
     within ``[d_min / distance_range_ratio, d_max * distance_range_ratio]`` of the observing distances and
@@ -92,7 +94,7 @@ class OdometryConfig:
 
     mode: Mode = "stereo"
     back_end: BackEnd = "local-ba"
-    tracking: Tracking = "last-keyframe"
+    tracking: Tracking = "local-map"
     seed: Seed = 0
     min_depth_m: float = 0.2
     max_depth_m: float = 20.0

@@ -11,7 +11,7 @@ with the machine's load (hyper-threads and caches are shared); ``--baseline KEY=
 configuration in lock-step, frame by frame in the same process, and reports the per-stage ratios, which do
 not. ``--profile FILE`` also writes a cProfile of the run in CPU time (``python -m pstats FILE``).
 
-Run: ``.venv/bin/python benchmarks/bench_odometry_realtime.py WORLD [--frames 400] [--mode stereo-inertial]
+Run: ``.venv/bin/python benchmarks/bench_odometry_realtime.py [WORLD] [--frames 400] [--mode stereo-inertial]
 [--selector orbslam3] [--set tracking=local-map ...] [--baseline tracking=last-keyframe] [--json]``
 """
 from __future__ import annotations
@@ -134,10 +134,29 @@ def run(world: Path, frames: int | None, mode: str, selector_name: str, override
     return figures
 
 
+def default_world(frames: int) -> Path:
+    """The MH_01-like synthetic world (seed 0, ``frames`` frames), rendered on first use."""
+    import tempfile
+
+    from keyshot_torch.config import load_config
+    from keyshot_torch.synth.config import SynthConfig
+    from keyshot_torch.synth.generate import generate_world
+
+    path = Path(tempfile.gettempdir()) / f"keyshot_bench_odometry_mh01_s0_f{frames}"
+    if not (path / "mav0").is_dir():
+        config_path = ROOT / "configs" / "synth" / "euroc_mh01.yaml"
+        generate_world(load_config(SynthConfig, config_path, frames=frames), path, config_path=config_path,
+                       progress=True)
+    return path
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("world", type=Path, help="a stereo EuRoC or synthetic world folder")
-    parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument("world", type=Path, nargs="?", default=None,
+                        help="a stereo EuRoC or synthetic world folder (default: the MH_01-like world of "
+                             "configs/synth/euroc_mh01.yaml, seed 0, rendered once into the temp folder)")
+    parser.add_argument("--frames", type=int, default=None, help="frames to run (default: all; 200 for the "
+                                                                   "default world)")
     parser.add_argument("--mode", default="stereo-inertial", choices=("stereo", "stereo-inertial"))
     parser.add_argument("--selector", default="orbslam3")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -148,6 +167,9 @@ def main(argv=None) -> int:
     parser.add_argument("--profile", type=Path, default=None, help="write a cProfile of the run here")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if args.world is None:
+        args.frames = args.frames or 200
+        args.world = default_world(args.frames)
     figures = run(args.world, args.frames, args.mode, args.selector, args.overrides, args.profile, args.baseline)
     if args.json:
         print(json.dumps(figures, indent=1))

@@ -179,3 +179,19 @@ def test_without_a_gap_nothing_is_recorded():
     assert result.imu == {"gaps": [], "frames_without_imu": 0, "keyframe_pairs_without_imu_factor": 0}
     stereo = StereoOdometry(_rig(), AtFrames({3}), OdometryConfig(tracking="local-map"), front_end=ExactFrontEnd())
     assert stereo.run(_imu_frames(5)).imu == {}
+
+
+def test_metrics_json_carries_the_imu_gaps_of_a_stereo_inertial_run():
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from keyshot_torch.evaluation.odometry_run import odometry_metrics
+
+    odometry = StereoOdometry(_rig(), AtFrames({3, 6, 9}), _inertial_config(), imu=_imu_model(),
+                              front_end=ExactFrontEnd())
+    result = odometry.run(_imu_frames(20, (4, 17)))
+    metrics, _ = odometry_metrics(SimpleNamespace(groundtruth=None, mav0=Path("world/mav0")), result)
+    assert metrics["imu"] == result.imu and len(metrics["imu"]["gaps"]) == 1
+    assert metrics["imu"]["gaps"][0]["seconds"] == pytest.approx(0.655)
+    stereo = StereoOdometry(_rig(), AtFrames({3}), OdometryConfig(), front_end=ExactFrontEnd()).run(_imu_frames(5))
+    assert "imu" not in odometry_metrics(SimpleNamespace(groundtruth=None, mav0=Path("w/mav0")), stereo)[0]

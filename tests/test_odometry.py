@@ -217,8 +217,12 @@ def test_real_static_euroc_stays_still(tmp_path, mode):
     timing = json.loads((tmp_path / "timing.json").read_text())
     assert set(timing["time_per_frame_ms"]) == {"front_end", "tracking", "selector", "local_mapping"}
     assert metrics["ate_sim3"]["alignment"] == "sim3" and metrics["ate_sim3"]["rmse"] <= metrics["ate"]["rmse"] + 1e-9
-    assert metrics["map"]["keyframes_inserted"] == 10 and metrics["map"]["keyframes_alive"] == 10
-    assert metrics["map"]["keyframes_culled"] == 0 and metrics["map"]["map_points"] > 0
+    stats = metrics["map"]
+    assert stats["keyframes_inserted"] == 10 and stats["map_points"] > 0
+    assert stats["keyframes_alive"] == 10 - stats["keyframes_culled"]
+    # A still camera's key-frames see the same points: in stereo mode the redundant ones are culled; in
+    # stereo-inertial mode nothing is culled from a map of 21 key-frames or fewer (ORB-SLAM3's inertial rule).
+    assert stats["keyframes_culled"] >= 1 if mode == "stereo" else stats["keyframes_culled"] == 0
     assert (tmp_path / "trajectory.png").stat().st_size > 0
     lines = (tmp_path / "keyframes.csv").read_text().splitlines()
     assert lines[0] == "t_ns,frame_index,reason" and len(lines) == 11 and lines[1].endswith(",0,first")

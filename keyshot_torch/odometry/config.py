@@ -30,18 +30,26 @@ class OdometryConfig:
     ``disparity_sigma_px`` is the stereo matching noise that sets each point's depth uncertainty
     ``sigma_z = z^2 / (fx b) * disparity_sigma_px``.
 
-    Tracking (non-key frames, PnP against the last key-frame): a frame needs ``min_track_matches`` key-frame
+    Tracking with ``tracking="last-keyframe"`` (non-key frames, PnP against the last key-frame): a frame needs ``min_track_matches`` key-frame
     points with a 3D position among its tracked points and ``min_track_inliers`` PnP inliers within
     ``pnp_reprojection_px``; ``pnp_iterations`` and ``ransac_confidence`` drive cv2.solvePnPRansac.
 
-    Tracking against the local map (``tracking="local-map"``, :mod:`.local_tracking`; "last-keyframe" is the PnP
-    against the last key-frame above, with the selector's own count model): the local key-frames are those
+    Tracking against the local map (``tracking="local-map"``, the default, :mod:`.local_tracking`; it was as
+    accurate or better than "last-keyframe" on held-out synthetic EuRoC-like flights, see the architecture
+    notes; "last-keyframe" is the PnP against the last key-frame above, with the selector's own count model;
+    the thresholds above apply to both): the local key-frames are those
     sharing map points with the frame plus ``local_neighbours`` best covisible ones each, at most
     ``max_local_keyframes``; key-frames sharing ``min_covisible`` points are covisible; a map point is in view
     within ``[d_min / distance_range_ratio, d_max * distance_range_ratio]`` of the observing distances and
     ``acos(min_view_cos)`` of its viewing direction. The pose refinement runs ``refine_rounds`` rounds of
     ``refine_iterations`` Gauss-Newton steps at ``pixel_sigma``, with the prediction as a prior of
-    ``prior_sigma_rad`` and ``prior_sigma_m``; ``keyframe_pose`` chooses a new key-frame's pose guess:
+    ``prior_sigma_rad`` and ``prior_sigma_m``; ``refind_by_projection`` re-finds local map points whose track
+    was lost by projection (the only unassociated point within ``refind_radius_px``, stereo depth within
+    ``refind_depth_ratio``; after every track was lost, only when at least ``refind_lost_min_share`` of the
+    points in view are re-found); ``relocalise`` (:mod:`.relocalisation`) tries, on a tracking loss, the stored
+    key-frames' ORB descriptors (ratio ``reloc_ratio``, Hamming at most ``reloc_max_hamming``, the best
+    ``reloc_max_candidates`` key-frames) and PnP with ``reloc_min_inliers`` inliers before a recovery
+    key-frame; ``keyframe_pose`` chooses a new key-frame's pose guess:
     "motion" (the key-frame to key-frame motion below) or "tracked" (its tracked pose). ``cull_map_points``
     runs ORB-SLAM3's recent map-point culling after each key-frame (found ratio below
     ``min_found_ratio``, or at most ``max_cull_observations`` observations two key-frames after creation).
@@ -49,12 +57,20 @@ class OdometryConfig:
     adjustment: "covisibility" (:mod:`.covisibility_ba`, ORB-SLAM3's ``LocalBundleAdjustment``: the new
     key-frame and its ``covisibility_ba_keyframes`` best covisible key-frames with their map points, the other
     key-frames seeing those points held fixed) or "window" (the last ``window_keyframes`` key-frames below).
-    In stereo-inertial mode the window bundle adjustment stays (its IMU factors chain consecutive key-frames).
+    In stereo-inertial mode "covisibility" is :mod:`.inertial_covisibility_ba` (ORB-SLAM3's ``LocalInertialBA``:
+    the last ``window_keyframes`` key-frames tied by IMU factors, the other key-frames seeing their points held
+    fixed). Both covisibility bundle adjustments run an outlier pass (``ba_outlier_pass``): observations above
+    chi-square ``ba_outlier_chi2`` after a first optimisation are left out of a second one and erased from the
+    map.
     ``cull_keyframes`` (local-map tracking) runs ORB-SLAM3's ``KeyFrameCulling`` after each key-frame
     (:mod:`.keyframe_culling`): a covisible key-frame of the new one, not the first, is removed when at least
     ``cull_redundant_ratio`` of its close map points (depth at most ``cull_close_baselines`` baselines) are seen
-    by at least ``cull_min_observers`` other key-frames; in stereo-inertial mode only while its neighbours are
-    less than ``cull_inertial_gap_s`` apart, its IMU samples merged into the next key-frame's.
+    by at least ``cull_min_observers`` other key-frames; in stereo-inertial mode (as ORB-SLAM3) only once the map
+    holds more than ``cull_recent_keyframes`` key-frames, never the two newest, and only while its neighbours
+    are less than ``cull_inertial_gap_s`` apart, or ``cull_old_gap_s`` for a key-frame older than the newest
+    ``cull_recent_keyframes`` once the IMU counts as initialised (ORB-SLAM3's stereo-inertial initialisation
+    point: ``imu_init_keyframes`` key-frames and ``imu_init_s`` since the first); its IMU samples are merged
+    into the next key-frame's.
 
     Key-frame to key-frame motion: the points seen with depth in both key-frames (at least
     ``min_keyframe_matches``), filtered by an essential-matrix RANSAC (``essential_threshold_px``), then a
@@ -71,12 +87,14 @@ class OdometryConfig:
     seconds of IMU samples (``gravity_m_s2`` in magnitude); the first key-frame's tilt has a prior of
     ``tilt_sigma_rad`` (its yaw and position are the gauge), its velocity ``velocity_sigma_m_s``, the biases
     start at zero with ``accel_bias_sigma`` and ``gyro_bias_sigma``. IMU noise densities come from the
-    sequence (imu0/sensor.yaml), times ``imu_noise_scale``.
+    sequence (imu0/sensor.yaml), times ``imu_noise_scale``. A stretch of more than ``imu_max_gap_s`` without
+    an IMU sample is a gap: vision only (constant-velocity prediction, no IMU factor across it) until the
+    samples return, recorded in the result (``OdometryResult.imu``).
     """
 
     mode: Mode = "stereo"
     back_end: BackEnd = "local-ba"
-    tracking: Tracking = "last-keyframe"
+    tracking: Tracking = "local-map"
     seed: Seed = 0
     min_depth_m: float = 0.2
     max_depth_m: float = 20.0
@@ -96,6 +114,15 @@ class OdometryConfig:
     prior_sigma_rad: float = 0.05
     prior_sigma_m: float = 0.05
     keyframe_pose: Literal["motion", "tracked"] = "tracked"
+    refind_by_projection: bool = True
+    refind_radius_px: float = 3.0
+    refind_depth_ratio: float = 0.1
+    refind_lost_min_share: float = 0.5
+    relocalise: bool = True
+    reloc_min_inliers: int = 30
+    reloc_ratio: float = 0.8
+    reloc_max_hamming: int = 50
+    reloc_max_candidates: int = 10
     cull_map_points: bool = True
     min_found_ratio: float = 0.25
     max_cull_observations: int = 3
@@ -106,6 +133,10 @@ class OdometryConfig:
     cull_min_observers: int = 3
     cull_close_baselines: float = 35.0
     cull_inertial_gap_s: float = 0.5
+    cull_old_gap_s: float = 3.0
+    cull_recent_keyframes: int = 21
+    imu_init_keyframes: int = 10
+    imu_init_s: float = 1.0
     min_keyframe_matches: int = 20
     min_keyframe_inliers: int = 12
     essential_threshold_px: float = 1.0
@@ -118,6 +149,8 @@ class OdometryConfig:
     pixel_sigma: float = 1.0
     huber_k: float = 1.345
     ba_iterations: int = 10
+    ba_outlier_pass: bool = True
+    ba_outlier_chi2: float = 7.815
     anchor_sigma_rad: float = 1e-4
     anchor_sigma_m: float = 1e-4
     gravity_m_s2: float = 9.81
@@ -127,6 +160,7 @@ class OdometryConfig:
     accel_bias_sigma: float = 0.1
     gyro_bias_sigma: float = 0.01
     imu_noise_scale: float = 1.0
+    imu_max_gap_s: float = 0.5
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -161,6 +195,13 @@ class OdometryConfig:
                   ("cull_min_observers", self.cull_min_observers >= 1),
                   ("cull_close_baselines", self.cull_close_baselines > 0),
                   ("cull_inertial_gap_s", self.cull_inertial_gap_s > 0),
+                  ("cull_old_gap_s", self.cull_old_gap_s > 0), ("cull_recent_keyframes", self.cull_recent_keyframes >= 2),
+                  ("imu_init_keyframes", self.imu_init_keyframes >= 1), ("imu_init_s", self.imu_init_s >= 0),
+                  ("reloc_min_inliers", self.reloc_min_inliers >= 6), ("reloc_ratio", 0 < self.reloc_ratio <= 1),
+                  ("reloc_max_hamming", 0 < self.reloc_max_hamming <= 256),
+                  ("reloc_max_candidates", self.reloc_max_candidates >= 1),
+                  ("refind_radius_px", self.refind_radius_px > 0), ("refind_depth_ratio", self.refind_depth_ratio > 0),
+                  ("refind_lost_min_share", 0 <= self.refind_lost_min_share <= 1),
                   ("prior_sigma_rad", self.prior_sigma_rad > 0), ("prior_sigma_m", self.prior_sigma_m > 0),
                   ("min_keyframe_matches", self.min_keyframe_matches >= 5),
                   ("min_keyframe_inliers", 3 <= self.min_keyframe_inliers <= self.min_keyframe_matches),
@@ -171,12 +212,12 @@ class OdometryConfig:
                   ("min_landmark_keyframes", self.min_landmark_keyframes >= 2),
                   ("max_landmarks", self.max_landmarks >= 3),
                   ("pixel_sigma", self.pixel_sigma > 0), ("huber_k", self.huber_k > 0),
-                  ("ba_iterations", self.ba_iterations >= 1),
+                  ("ba_iterations", self.ba_iterations >= 1), ("ba_outlier_chi2", self.ba_outlier_chi2 > 0),
                   ("anchor_sigma_rad", self.anchor_sigma_rad > 0), ("anchor_sigma_m", self.anchor_sigma_m > 0),
                   ("gravity_m_s2", self.gravity_m_s2 > 0), ("gravity_init_s", self.gravity_init_s > 0),
                   ("tilt_sigma_rad", self.tilt_sigma_rad > 0), ("velocity_sigma_m_s", self.velocity_sigma_m_s > 0),
                   ("accel_bias_sigma", self.accel_bias_sigma > 0), ("gyro_bias_sigma", self.gyro_bias_sigma > 0),
-                  ("imu_noise_scale", self.imu_noise_scale > 0)]
+                  ("imu_noise_scale", self.imu_noise_scale > 0), ("imu_max_gap_s", self.imu_max_gap_s > 0)]
         bad = [name for name, ok in checks if not ok]
         if bad:
             raise InputError(f"OdometryConfig: out-of-range value for {', '.join(bad)}")

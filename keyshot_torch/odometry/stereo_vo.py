@@ -35,7 +35,10 @@ Tracking loss. A frame with fewer than ``min_track_matches`` key-frame points, o
 (constant velocity, or IMU) and the odometry re-initialises there: the frame becomes a key-frame with reason
 ``"recovery"`` (with that predicted pose), the anchor of the next frames. A selector's own key-frame history
 is not told about it; a late decision for a frame before a recovery key-frame is still reported as a key-frame
-but no longer re-anchors. A key-frame whose motion from the previous one cannot be computed (fewer than
+but no longer re-anchors. With local-map tracking a failed frame first tries **relocalisation** against the
+stored key-frames (:mod:`.relocalisation`: ORB descriptors of each key-frame's map points, PnP); a relocalised
+frame keeps its found pose, its matched ids become aliases of the map points, and it is recorded in
+``map_stats["relocalisations"]`` instead of a failure. A key-frame whose motion from the previous one cannot be computed (fewer than
 ``min_keyframe_matches`` common stereo points, or too few rigid inliers) is a failure of stage ``"keyframe"``:
 its pose is then its tracked (PnP) pose.
 """
@@ -57,9 +60,12 @@ from .backend import (ClosedFormBackEnd, ImuModel, KeyframeData, LocalBundleAdju
                       gravity_aligned_rotation)
 from .config import OdometryConfig
 from .covisibility_ba import CovisibilityBundleAdjustment
+from .imu_gaps import ImuGaps
+from .inertial_covisibility_ba import InertialCovisibilityBundleAdjustment
 from .keyframe_culling import CulledKeyframe, cull_keyframes
 from .local_tracking import LocalMapTrack, track_local_map
 from .map import KeyframeMap
+from .relocalisation import KeyframeDescriptors, relocalise
 from .motion import essential_inliers, pnp_pose, rigid_motion_ransac
 
 RECOVERY = "recovery"
@@ -94,6 +100,7 @@ class _Frame:
     depth_m: np.ndarray
     tracked: np.ndarray | None = None  # (K,) bool map-point inliers (local-map tracking)
     reference: int = -1  # the reference key-frame (local-map tracking)
+    image: np.ndarray | None = None  # the rectified left image (relocalisation)
 
 
 @dataclass(frozen=True)
@@ -106,8 +113,14 @@ class OdometryResult:
         failures: every tracking failure, in frame order.
         seconds: total time spent in ``front_end``, ``tracking`` (prediction and the frame's pose),
             ``selector`` and ``local_mapping`` (key-frame motion, map insertion and bundle adjustment).
+        imu: stereo-inertial only (else empty): ``gaps`` (each ``start_ns``, ``end_ns``, ``seconds``: the IMU
+            stream's stretches longer than ``imu_max_gap_s`` without a sample; ``end_ns`` null for one still open
+            at the end), ``frames_without_imu`` (frames predicted by constant velocity after the IMU was in use,
+            because of a gap) and ``keyframe_pairs_without_imu_factor``.
         map_stats: ``keyframes_inserted``, ``keyframes_culled``, ``keyframes_alive``, ``map_points`` of the
-            map at the end and ``map_points_culled`` over the run.
+            map at the end, ``map_points_culled`` (recent-point culling) and ``observations_erased`` (the
+            bundle adjustment's outliers), ``map_points_refound`` (by projection) and ``relocalisations`` over
+            the run.
     """
 
     t_ns: np.ndarray
@@ -116,6 +129,7 @@ class OdometryResult:
     failures: list[TrackingFailure]
     seconds: dict = field(default_factory=dict)
     map_stats: dict = field(default_factory=dict)
+    imu: dict = field(default_factory=dict)
 
     @property
     def frames(self) -> int:
@@ -152,6 +166,8 @@ class StereoOdometry:
         imu: the IMU model, required in stereo-inertial mode.
         gravity_samples: the first IMU samples, for the gravity direction (stereo-inertial); None uses the
             samples attached to the first frame within ``gravity_init_s`` before it.
+        clock: the clock of ``seconds`` (``time.thread_time`` measures this thread's CPU time, which a
+            shared machine does not inflate).
         front_end: a front end with ``process(frame, T_world_cam) -> FrameObservation``, ``camera``,
             ``T_cam0_rect`` and ``baseline_m`` (default: a :class:`StereoFrontEnd` of ``rig``).
 
@@ -162,13 +178,19 @@ class StereoOdometry:
 
     def __init__(self, rig: StereoRig, selector: Selector, config: OdometryConfig = OdometryConfig(), *,
                  imu: ImuModel | None = None, gravity_samples: ImuSamples | None = None,
-                 front_end=None, front_end_config: FrontEndConfig = FrontEndConfig()):
+                 front_end=None, front_end_config: FrontEndConfig = FrontEndConfig(), clock=time.perf_counter):
         if config.inertial and imu is None:
             raise InputError("odometry mode 'stereo-inertial' needs the IMU (imu0 with its sensor.yaml noise "
                              "densities); this sequence has none")
         self.config = config
+        self._clock = clock
         self.selector = selector
+        self.relocalises = config.tracking == "local-map" and config.relocalise
+        if self.relocalises:  # the key-frames' descriptors need the images
+            front_end_config = dataclasses.replace(front_end_config, keep_image=True)
         self.front_end = front_end if front_end is not None else StereoFrontEnd(rig, front_end_config)
+        self.descriptors = KeyframeDescriptors()
+        self.relocalisations: list[dict] = []
         self.camera = self.front_end.camera
         self.baseline_m = float(self.front_end.baseline_m)
         self.T_body_cam0 = np.asarray(rig.left.T_body_cam, float)
@@ -179,7 +201,10 @@ class StereoOdometry:
         self.map = KeyframeMap(self.camera, self.baseline_m, config.min_depth_m, config.max_depth_m,
                                config.min_covisible, config.distance_range_ratio)
         on_map = config.tracking == "local-map"  # the local-mapping path
-        if config.back_end == "local-ba" and on_map and not config.inertial and config.local_ba == "covisibility":
+        covisibility = config.back_end == "local-ba" and on_map and config.local_ba == "covisibility"
+        if covisibility and config.inertial:
+            self.back_end = InertialCovisibilityBundleAdjustment(self.map, self.T_body_rect, config, self.imu_model)
+        elif covisibility:
             self.back_end = CovisibilityBundleAdjustment(self.map, self.T_body_rect, config)
         elif config.back_end == "local-ba":
             self.back_end = LocalBundleAdjustment(self.camera, self.baseline_m, self.T_body_rect, config,
@@ -200,6 +225,9 @@ class StereoOdometry:
         self._recent: dict[int, _Frame] = {}
         self._anchor: _Frame | None = None
         self._imu = ImuSamples.empty()  # samples after the anchor's time
+        self._local_keyframes: list[int] = []  # the last tracked frame's local key-frames
+        self.imu_gaps = ImuGaps(config.imu_max_gap_s)
+        self.refound = 0  # map points re-found by projection over the run
         self.seconds = {"front_end": 0.0, "tracking": 0.0, "selector": 0.0, "local_mapping": 0.0}
 
     # ------------------------------------------------------------------------------------------ the loop
@@ -211,22 +239,25 @@ class StereoOdometry:
 
     def process(self, frame: StereoFrame) -> list[FrameObservation]:
         """One frame through the loop; returns the observation the selector saw (with the estimated pose)."""
-        started = time.perf_counter()
+        started = self._clock()
         first = not self._t_ns
         if not first and frame.t_ns <= self._t_ns[-1]:
             raise InputError(f"odometry frame {frame.index}: time {frame.t_ns} ns does not follow the previous "
                              f"frame's {self._t_ns[-1]} ns")
         self._imu = concatenate_imu(self._imu, frame.imu)
+        if self.imu_model is not None:
+            self.imu_gaps.observe(frame.imu)
         predicted = self._initial_pose(frame) if first else self._predict(frame.t_ns)
-        self.seconds["tracking"] += time.perf_counter() - started
+        self.seconds["tracking"] += self._clock() - started
 
-        started = time.perf_counter()
+        started = self._clock()
         obs = self.front_end.process(frame, predicted[0] @ self.T_body_cam0)
-        self.seconds["front_end"] += time.perf_counter() - started
+        self.seconds["front_end"] += self._clock() - started
 
-        started = time.perf_counter()
+        started = self._clock()
         record = _Frame(obs.index, obs.t_ns, np.asarray(obs.point_ids), np.asarray(obs.uv, float),
-                        np.full(obs.num_points, np.nan) if obs.depth_m is None else np.asarray(obs.depth_m, float))
+                        np.full(obs.num_points, np.nan) if obs.depth_m is None else np.asarray(obs.depth_m, float),
+                        image=obs.image if self.relocalises and obs.image is not None and obs.image.ndim == 2 else None)
         self._row[obs.index] = len(self._t_ns)
         self._t_ns.append(int(obs.t_ns))
         self._recent[obs.index] = record
@@ -235,20 +266,20 @@ class StereoOdometry:
         if first:
             self._anchor_of.append(obs.index)
             self._relative.append(np.eye(4))
-            self.seconds["tracking"] += time.perf_counter() - started
-            started = time.perf_counter()
+            self.seconds["tracking"] += self._clock() - started
+            started = self._clock()
             self._insert_keyframe(record, predicted[0])
-            self.seconds["local_mapping"] += time.perf_counter() - started
+            self.seconds["local_mapping"] += self._clock() - started
         else:
             self._track(record, *predicted)
-            self.seconds["tracking"] += time.perf_counter() - started
+            self.seconds["tracking"] += self._clock() - started
         T_world_body = self._world_pose(len(self._t_ns) - 1)
         obs = dataclasses.replace(obs, T_world_cam=T_world_body @ self.T_body_rect,
                                   map_counts=self._map_counts(record))
 
-        started = time.perf_counter()
+        started = self._clock()
         decisions = self.selector.process(obs)
-        self.seconds["selector"] += time.perf_counter() - started
+        self.seconds["selector"] += self._clock() - started
         self._apply(decisions)
         return [obs]
 
@@ -256,9 +287,9 @@ class StereoOdometry:
         """End of the stream: the selector's last decisions still refine the key-frames (later calls do nothing)."""
         if not self._finished:
             self._finished = True
-            started = time.perf_counter()
+            started = self._clock()
             decisions = self.selector.finish()
-            self.seconds["selector"] += time.perf_counter() - started
+            self.seconds["selector"] += self._clock() - started
             self._apply(decisions)
         return []
 
@@ -269,9 +300,14 @@ class StereoOdometry:
         keyframes = [self._keyframes[i] for i in sorted(self._keyframes)]
         stats = {"keyframes_inserted": self.map.inserted, "keyframes_culled": self.map.culled,
                  "keyframes_alive": len(self.map.keyframes), "map_points": len(self.map),
-                 "map_points_culled": self.map.points_culled}
+                 "map_points_culled": self.map.points_culled, "observations_erased": self.map.observations_erased,
+                 "map_points_refound": self.refound, "relocalisations": len(self.relocalisations)}
+        imu = {}
+        if self.imu_model is not None:
+            pairs = getattr(self.back_end, "pairs_without_imu", set())
+            imu = self.imu_gaps.summary(self._t_ns[-1] if self._t_ns else None, len(pairs))
         return OdometryResult(np.array(self._t_ns, np.int64), poses, keyframes, list(self._failures),
-                              dict(self.seconds), stats)
+                              dict(self.seconds), stats, imu)
 
     # ------------------------------------------------------------------------------------------ poses
 
@@ -291,8 +327,9 @@ class StereoOdometry:
 
     def _predict(self, t_ns: int) -> tuple[np.ndarray, str]:
         """The pose guess of a new frame: IMU propagation when available, else constant velocity."""
-        if self.imu_model is not None:  # stereo-inertial: the back end is a LocalBundleAdjustment
+        if self.imu_model is not None:  # stereo-inertial: the back end predicts by the IMU
             T = self.back_end.predict(self._imu, t_ns)
+            self.imu_gaps.predicted(T is not None)
             if T is not None:
                 return T, "imu"
         last = self._world_pose(len(self._t_ns) - 1)
@@ -350,15 +387,41 @@ class StereoOdometry:
     def _track_local_map(self, record: _Frame, predicted: np.ndarray, how: str) -> None:
         """Local-map tracking (:func:`~.local_tracking.track_local_map`), pose kept relative to the anchor."""
         track = track_local_map(self.map, record.ids, record.uv, record.depth_m, predicted @ self.T_body_rect,
-                                self.config)
-        if not isinstance(track, LocalMapTrack):
-            record.tracked = np.zeros(len(record.ids), bool)
-            self._recover(record, predicted, how, track)
-            return
-        record.tracked, record.reference = track.tracked, track.reference
-        T_world_body = track.T_world_rect @ self.T_rect_body
+                                self.config, self._local_keyframes)
+        if isinstance(track, LocalMapTrack):
+            self._local_keyframes = track.local_keyframes
+            self.refound += track.refound
+            record.tracked, record.reference = track.tracked, track.reference
+            T_world_rect = track.T_world_rect
+        else:
+            T_world_rect = self._relocalise(record, track)
+            if T_world_rect is None:
+                record.tracked = np.zeros(len(record.ids), bool)
+                self._recover(record, predicted, how, track)
+                return
+        T_world_body = T_world_rect @ self.T_rect_body
         self._anchor_of.append(self._anchor.index)
         self._relative.append(_inverse(self._keyframe_pose[self._anchor.index]) @ T_world_body)
+
+    def _relocalise(self, record: _Frame, why: str) -> np.ndarray | None:
+        """After a local-map tracking failure: the frame's ``T_world_rect`` found against the stored key-frames
+        (:mod:`.relocalisation`), its matched ids aliased to their map points, or None."""
+        if not self.relocalises or record.image is None:
+            return None
+        found = relocalise(self.map, self.descriptors, record.image, record.uv, self.config)
+        if found is None:
+            return None
+        for row, pid in zip(found.rows.tolist(), found.point_ids.tolist()):
+            track_id = int(record.ids[row])
+            if track_id != pid and track_id not in self.map.points and track_id not in self.map.aliases:
+                self.map.alias(track_id, pid)
+        record.tracked = np.zeros(len(record.ids), bool)
+        record.tracked[found.rows] = True
+        record.reference = found.keyframe
+        self._local_keyframes = [found.keyframe] + self.map.best_covisible(found.keyframe, self.config.local_neighbours)
+        self.relocalisations.append({"frame_index": record.index, "keyframe": found.keyframe,
+                                     "inliers": len(found.rows), "after": why})
+        return _inverse(found.T_rect_world)
 
     def _recover(self, record: _Frame, predicted: np.ndarray, how: str, detail: str) -> None:
         """A tracking failure: the frame becomes a recovery key-frame at the predicted pose."""
@@ -366,10 +429,10 @@ class StereoOdometry:
         self._anchor_of.append(record.index)
         self._relative.append(np.eye(4))
         self._keyframes[record.index] = Decision(record.index, record.t_ns, True, RECOVERY)
-        started = time.perf_counter()
+        started = self._clock()
         self._insert_keyframe(record, predicted)
-        self.seconds["local_mapping"] += time.perf_counter() - started
-        self.seconds["tracking"] -= time.perf_counter() - started
+        self.seconds["local_mapping"] += self._clock() - started
+        self.seconds["tracking"] -= self._clock() - started
 
     def _keyframe_motion(self, anchor: _Frame, record: _Frame) -> tuple[np.ndarray | None, str]:
         """``T_anchor_body_k`` from the stereo points of both key-frames, or None and why not."""
@@ -400,11 +463,11 @@ class StereoOdometry:
     # ------------------------------------------------------------------------------------------ key-frames
 
     def _apply(self, decisions: list[Decision]) -> None:
-        started = time.perf_counter()
+        started = self._clock()
         for decision in decisions:
             if decision.is_keyframe:
                 self._on_keyframe(decision)
-        self.seconds["local_mapping"] += time.perf_counter() - started
+        self.seconds["local_mapping"] += self._clock() - started
 
     def _on_keyframe(self, decision: Decision) -> None:
         k = decision.index
@@ -444,6 +507,8 @@ class StereoOdometry:
         self._keyframe_pose[record.index] = keyframe.T_world_body
         self.map.add_keyframe(record.index, record.t_ns, keyframe.T_world_body @ self.T_body_rect, record.ids,
                               record.uv, disparity, record.tracked)
+        if self.relocalises and record.image is not None:
+            self.descriptors.add(record.index, record.image, self.map.resolve(record.ids), record.uv)
         if self.config.tracking == "local-map" and self.config.cull_map_points:
             self.map.cull_recent_points(self.config.min_found_ratio, self.config.max_cull_observations)
         for index, T in self.back_end.add_keyframe(keyframe).items():
@@ -456,16 +521,31 @@ class StereoOdometry:
         if self.culls_keyframes:
             self._cull_keyframes(record.index)
 
+    @property
+    def imu_initialised(self) -> bool:
+        """Stereo-inertial: ORB-SLAM3's initialisation point reached (``imu_init_keyframes`` key-frames
+        inserted, ``imu_init_s`` since the first key-frame) and the back end has estimated the IMU state."""
+        if self.imu_model is None or not self._keyframe_pose or not getattr(self.back_end, "optimisations", 0):
+            return False
+        span_s = (self._anchor.t_ns - self._t_ns[0]) * 1e-9 if self._anchor is not None else 0.0
+        return self.map.inserted >= self.config.imu_init_keyframes and span_s >= self.config.imu_init_s
+
     def _cull_keyframes(self, current: int) -> list[CulledKeyframe]:
         """``KeyFrameCulling`` (:mod:`.keyframe_culling`) around the new key-frame; the frames anchored on a
         culled key-frame are re-anchored on its neighbour with their world poses unchanged."""
         cfg = self.config
         first = min(self._keyframe_pose)
-        max_gap_ns = int(cfg.cull_inertial_gap_s * 1e9) if cfg.inertial else None
+        max_gap_ns = old_gap_ns = None
+        if cfg.inertial:
+            max_gap_ns = int(cfg.cull_inertial_gap_s * 1e9)
+            if self.imu_initialised:
+                old_gap_ns = int(cfg.cull_old_gap_s * 1e9)
         culled = cull_keyframes(self.map, current, {first, current}, cfg.cull_redundant_ratio,
-                                cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m, max_gap_ns)
+                                cfg.cull_min_observers, cfg.cull_close_baselines * self.baseline_m, max_gap_ns,
+                                old_gap_ns, cfg.cull_recent_keyframes, cfg.cull_recent_keyframes)
         for item in culled:
             self.back_end.remove_keyframe(item.index)
+            self.descriptors.remove(item.index)
             # The exact matrix inverse (not the rigid one): W = T_neighbour (T_neighbour^-1 W) to rounding, even
             # for rotations a few 1e-12 off orthonormal, so repeated re-anchoring does not accumulate error.
             T_neighbour_world = np.linalg.inv(self._keyframe_pose[item.neighbour])

@@ -28,12 +28,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from ..config import from_dict, load_yaml
 from ..errors import InputError
 from ..files import staged_files, write_timing
 from ..odometry import OdometryConfig, OdometryResult, StereoOdometry
 from ..odometry.backend import ImuModel
 from ..odometry.config import MODES
+from ..odometry.mono_vo import MonoInertialOdometry
 from ..selectors import make_selector, sensor_params
 from ..sources.euroc import GROUNDTRUTH_DIR, EurocSequence
 from ..sources.keyframes_csv import write_keyframes_csv
@@ -43,11 +46,14 @@ from ..types import Trajectory
 from .ate import ErrorStats, associate, ate, fit_alignment, rpe, transform_trajectory
 from .plots import plot_trajectories
 
+MAX_IMU_GAP_S = 0.5
+
 
 def selector_params_for_mode(selector_name: str, params: dict | None, mode: str) -> dict:
     """``params`` with the mode-dependent defaults of the module docstring filled in (never overriding): a stereo
-    rig, with an IMU in stereo-inertial mode (:func:`~keyshot_torch.selectors.sensor_params`)."""
-    return sensor_params(selector_name, params, stereo=True, imu=mode == "stereo-inertial")
+    rig or the left camera alone (mono-inertial), with an IMU in the inertial modes
+    (:func:`~keyshot_torch.selectors.sensor_params`)."""
+    return sensor_params(selector_name, params, stereo=mode != "mono-inertial", imu=mode.endswith("-inertial"))
 
 
 def load_odometry_config(config_path: str | Path | None, mode: str) -> OdometryConfig:
@@ -60,11 +66,26 @@ def load_odometry_config(config_path: str | Path | None, mode: str) -> OdometryC
     return from_dict(OdometryConfig, data, where=str(config_path) if config_path else "odometry config")
 
 
+def check_imu_gaps(sequence: EurocSequence, stop: int | None, max_gap_s: float = MAX_IMU_GAP_S) -> None:
+    """InputError naming the first gap longer than ``max_gap_s`` between IMU samples (or before the first /
+    after the last one) within the frames ``[0, stop)``."""
+    frames_ns = sequence.cam0_t_ns[:stop]
+    if len(frames_ns) == 0:
+        return
+    t = np.concatenate([[frames_ns[0]], sequence.imu.between(int(frames_ns[0]), int(frames_ns[-1])).t_ns,
+                        [frames_ns[-1]]])
+    gaps = np.diff(t) * 1e-9
+    if len(gaps) and gaps.max() > max_gap_s:
+        k = int(np.argmax(gaps))
+        raise InputError(f"{sequence.mav0}: imu0 has a gap of {gaps[k]:.3f} s (more than {max_gap_s} s) after "
+                         f"{t[k]} ns; the mono-inertial odometry needs the IMU throughout")
+
+
 def run_odometry(sequence: EurocSequence, selector_name: str, selector_params: dict | None,
                  config: OdometryConfig, progress: bool = True, stop: int | None = None
                  ) -> tuple[OdometryResult, dict]:
     """Run the odometry over ``sequence`` (frames ``[0, stop)``); returns the result and the selector params."""
-    if sequence.rig is None:
+    if sequence.rig is None and not config.monocular:
         raise InputError(f"{sequence.mav0}: the stereo odometry needs cam0 and cam1")
     params = selector_params_for_mode(selector_name, selector_params, config.mode)
     selector = make_selector(selector_name, params)
@@ -74,11 +95,17 @@ def run_odometry(sequence: EurocSequence, selector_name: str, selector_params: d
         t0 = int(sequence.cam0_t_ns[0])
         gravity = sequence.imu.between(t0 - 1, t0 + int(config.gravity_init_s * 1e9))
     if config.inertial and imu is None:
-        raise InputError(f"{sequence.mav0}: mode 'stereo-inertial' needs imu0 (data.csv and sensor.yaml)")
-    odometry = StereoOdometry(sequence.rig, selector, config, imu=imu, gravity_samples=gravity)
+        raise InputError(f"{sequence.mav0}: mode {config.mode!r} needs imu0 (data.csv and sensor.yaml)")
     total = len(sequence) if stop is None else min(stop, len(sequence))
-    drive(sequence.stereo_frames(0, stop, gray=True), odometry, each=discard,
-          progress=progress, desc=f"odometry {selector_name} {config.mode}", total=total)
+    if config.monocular:
+        check_imu_gaps(sequence, stop)
+        odometry = MonoInertialOdometry(sequence.cam0, selector, config, imu=imu)
+        frames = sequence.cam0_frames(0, stop, gray=True)
+    else:
+        odometry = StereoOdometry(sequence.rig, selector, config, imu=imu, gravity_samples=gravity)
+        frames = sequence.stereo_frames(0, stop, gray=True)
+    drive(frames, odometry, each=discard, progress=progress, desc=f"odometry {selector_name} {config.mode}",
+          total=total)
     result = odometry.result()
     return result, params
 
@@ -107,6 +134,8 @@ def odometry_metrics(sequence: EurocSequence, result: OdometryResult) -> tuple[d
                "ate_keyframes": None, "rpe": None, "frames": result.frames, "keyframes": len(result.keyframes),
                "keyframe_reasons": reasons, "tracking_failures": len(result.failures),
                "failures": [f.to_dict() for f in result.failures], "map": dict(result.map_stats)}
+    if result.initialisation is not None:
+        metrics["initialisation"] = result.initialisation
     if sequence.groundtruth is None:
         metrics["note"] = f"no ground truth ({sequence.mav0 / GROUNDTRUTH_DIR} is absent): ATE and RPE not computed"
         return metrics, None

@@ -10,10 +10,10 @@ from typing import Literal
 from ..config import Seed
 from ..errors import InputError
 
-Mode = Literal["stereo", "stereo-inertial"]
+Mode = Literal["stereo", "stereo-inertial", "mono-inertial"]
 BackEnd = Literal["closed-form", "local-ba"]
 Tracking = Literal["last-keyframe", "local-map"]
-MODES = ("stereo", "stereo-inertial")
+MODES = ("stereo", "stereo-inertial", "mono-inertial")
 BACK_ENDS = ("closed-form", "local-ba")
 TRACKINGS = ("last-keyframe", "local-map")
 
@@ -72,6 +72,19 @@ class OdometryConfig:
     ``tilt_sigma_rad`` (its yaw and position are the gauge), its velocity ``velocity_sigma_m_s``, the biases
     start at zero with ``accel_bias_sigma`` and ``gyro_bias_sigma``. IMU noise densities come from the
     sequence (imu0/sensor.yaml), times ``imu_noise_scale``.
+
+    Mono-inertial (``mode="mono-inertial"``, :mod:`.mono_vo`; the left camera and the IMU, always tracked on
+    the local map, ``tracking`` is not read): the two-view initialisation (:mod:`.mono_init`) needs
+    ``init_min_matches`` points tracked from its reference frame, a median image motion of
+    ``init_min_flow_px``, and ``init_min_points`` points within ``init_reprojection_px`` whose parallax is at
+    least ``init_min_parallax_deg`` (also the median's minimum); it retries on every later frame and takes a
+    new reference frame once fewer than ``init_min_matches`` points remain tracked from the old one. The
+    visual-inertial initialisation (:mod:`.vi_init`) runs once the map spans ``vi_init_s`` seconds and
+    ``vi_init_keyframes`` key-frames (scipy least_squares, at most ``vi_init_iterations`` evaluations).
+    Monocular map points are triangulated from every key-frame of the last ``mono_triangulation_keyframes``
+    that tracked them (parallax at least ``mono_min_parallax_deg``, reprojection within
+    ``init_reprojection_px``); the local bundle adjustment (:mod:`.inertial_ba`) spans the last
+    ``window_keyframes`` key-frames and their map points, the other key-frames observing them held fixed.
     """
 
     mode: Mode = "stereo"
@@ -127,6 +140,16 @@ class OdometryConfig:
     accel_bias_sigma: float = 0.1
     gyro_bias_sigma: float = 0.01
     imu_noise_scale: float = 1.0
+    init_min_matches: int = 100
+    init_min_flow_px: float = 10.0
+    init_min_points: int = 60
+    init_min_parallax_deg: float = 1.0
+    init_reprojection_px: float = 2.0
+    vi_init_s: float = 2.0
+    vi_init_keyframes: int = 10
+    vi_init_iterations: int = 200
+    mono_triangulation_keyframes: int = 10
+    mono_min_parallax_deg: float = 1.0
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -141,8 +164,8 @@ class OdometryConfig:
             raise InputError(f"OdometryConfig.keyframe_pose: expected motion or tracked, got {self.keyframe_pose!r}")
         if self.local_ba not in ("window", "covisibility"):
             raise InputError(f"OdometryConfig.local_ba: expected window or covisibility, got {self.local_ba!r}")
-        if self.mode == "stereo-inertial" and self.back_end != "local-ba":
-            raise InputError("OdometryConfig: mode 'stereo-inertial' needs back_end 'local-ba' (the IMU factors "
+        if self.inertial and self.back_end != "local-ba":
+            raise InputError(f"OdometryConfig: mode {self.mode!r} needs back_end 'local-ba' (the IMU factors "
                              "live in the bundle adjustment)")
         checks = [("min_depth_m", 0 < self.min_depth_m < self.max_depth_m),
                   ("disparity_sigma_px", self.disparity_sigma_px > 0),
@@ -176,11 +199,23 @@ class OdometryConfig:
                   ("gravity_m_s2", self.gravity_m_s2 > 0), ("gravity_init_s", self.gravity_init_s > 0),
                   ("tilt_sigma_rad", self.tilt_sigma_rad > 0), ("velocity_sigma_m_s", self.velocity_sigma_m_s > 0),
                   ("accel_bias_sigma", self.accel_bias_sigma > 0), ("gyro_bias_sigma", self.gyro_bias_sigma > 0),
-                  ("imu_noise_scale", self.imu_noise_scale > 0)]
+                  ("imu_noise_scale", self.imu_noise_scale > 0),
+                  ("init_min_matches", self.init_min_matches >= 8), ("init_min_flow_px", self.init_min_flow_px >= 0),
+                  ("init_min_points", 8 <= self.init_min_points <= self.init_min_matches),
+                  ("init_min_parallax_deg", self.init_min_parallax_deg > 0),
+                  ("init_reprojection_px", self.init_reprojection_px > 0), ("vi_init_s", self.vi_init_s > 0),
+                  ("vi_init_keyframes", self.vi_init_keyframes >= 3),
+                  ("vi_init_iterations", self.vi_init_iterations >= 1),
+                  ("mono_triangulation_keyframes", self.mono_triangulation_keyframes >= 2),
+                  ("mono_min_parallax_deg", self.mono_min_parallax_deg > 0)]
         bad = [name for name, ok in checks if not ok]
         if bad:
             raise InputError(f"OdometryConfig: out-of-range value for {', '.join(bad)}")
 
     @property
     def inertial(self) -> bool:
-        return self.mode == "stereo-inertial"
+        return self.mode in ("stereo-inertial", "mono-inertial")
+
+    @property
+    def monocular(self) -> bool:
+        return self.mode == "mono-inertial"

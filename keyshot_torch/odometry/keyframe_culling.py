@@ -5,7 +5,8 @@ key-frame and K itself, is **redundant** when at least ``ratio`` of its *close* 
 there with a depth ``0 < z <= close_depth_m``; ORB-SLAM3's ``mThDepth``, monocular observations are left out in
 stereo) have more than ``min_observers`` observation counts (``nObs``) and are seen by at least
 ``min_observers`` other key-frames. ORB-SLAM3 also asks those key-frames to see the point at the same or a finer
-scale; the front end has no scale pyramid, so every observation counts. A redundant key-frame is erased from the
+scale; the front end has no scale pyramid, so every observation counts. Monocular (``close_depth_m`` None):
+every map point of the key-frame counts, as in ORB-SLAM3's monocular modes. A redundant key-frame is erased from the
 map (:meth:`~.map.KeyframeMap.erase_keyframe`: its observations and covisibility links go) at once, so later
 candidates are judged on the map without it.
 
@@ -34,17 +35,18 @@ class CulledKeyframe:
 
 
 def is_redundant(world_map: KeyframeMap, index: int, ratio: float, min_observers: int,
-                 close_depth_m: float) -> bool:
+                 close_depth_m: float | None) -> bool:
     """Whether key-frame ``index`` is redundant (module docstring)."""
     c = world_map.camera
     close = redundant = 0
     for pid in world_map.keyframes[index].point_ids:
         point = world_map.points[pid]
-        disparity = point.observations[index][2]
-        if not (np.isfinite(disparity) and disparity > 0):
-            continue
-        if c.fx * world_map.baseline_m / disparity > close_depth_m:
-            continue
+        if close_depth_m is not None:  # stereo: only close stereo points count (None: monocular, all count)
+            disparity = point.observations[index][2]
+            if not (np.isfinite(disparity) and disparity > 0):
+                continue
+            if c.fx * world_map.baseline_m / disparity > close_depth_m:
+                continue
         close += 1
         if point.num_observations > min_observers and len(point.observations) - 1 >= min_observers:
             redundant += 1
@@ -71,7 +73,7 @@ def _gap_ns(world_map: KeyframeMap, index: int) -> int | None:
 
 
 def cull_keyframes(world_map: KeyframeMap, current: int, protected: set, ratio: float, min_observers: int,
-                   close_depth_m: float, max_gap_ns: int | None = None) -> list[CulledKeyframe]:
+                   close_depth_m: float | None, max_gap_ns: int | None = None) -> list[CulledKeyframe]:
     """Cull the redundant covisible key-frames of ``current`` (never ``current`` nor ``protected`` ones).
 
     ``max_gap_ns`` (stereo-inertial): a key-frame is only culled when it has a later key-frame and the time

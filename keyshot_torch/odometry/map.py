@@ -134,6 +134,21 @@ class KeyframeMap:
         self._recent.extend(created)
         return np.array(created, np.int64)
 
+    def add_point(self, pid: int, position_world: np.ndarray, observations: dict) -> None:
+        """A map point triangulated elsewhere (monocular local mapping) with its observations
+        ``{key-frame index: (u, v)}``; its anchor is the newest observing key-frame. Shape: position ``(3,)``."""
+        if pid in self.points:
+            raise InputError(f"map: point {pid} is already in the map")
+        anchor = max(observations)
+        T = self.keyframes[anchor].T_world_rect
+        position = np.asarray(position_world, float)
+        point = MapPoint(pid, anchor, T[:3, :3].T @ (position - T[:3, 3]), self.inserted, position_world=position)
+        self.points[pid] = point
+        for index, (u, v) in observations.items():
+            self._observe(point, self.keyframes[index], (float(u), float(v), np.nan))
+        self.update_geometry([pid])
+        self._recent.append(pid)
+
     def cull_recent_points(self, min_found_ratio: float = 0.25, max_observations: int = 3) -> int:
         """``MapPointCulling`` (module docstring) after the latest key-frame; returns how many points went."""
         keep, dropped = [], 0

@@ -116,6 +116,7 @@ class OdometryResult:
     failures: list[TrackingFailure]
     seconds: dict = field(default_factory=dict)
     map_stats: dict = field(default_factory=dict)
+    initialisation: dict | None = None  # mono-inertial: when and how the map and the IMU were initialised
 
     @property
     def frames(self) -> int:

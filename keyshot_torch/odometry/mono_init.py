@@ -1,0 +1,154 @@
+"""Monocular two-view initialisation and multi-view triangulation of monocular map points.
+
+:func:`two_view_initialisation` (ORB-SLAM3's ``MonocularInitialization``, with OpenCV's models): between a
+reference frame and the current one, the ids both track give normalised correspondences. Two models are
+fitted by RANSAC, the essential matrix (cv2.findEssentialMat, a general scene) and the homography
+(cv2.findHomography, a plane or a pure rotation); as ORB-SLAM3 does, the homography is chosen when it explains
+the matches at least as well (``R_H = S_H / (S_H + S_E) > 0.45`` with ``S`` the inlier counts), and is decomposed
+(cv2.decomposeHomographyMat). Each candidate motion (recoverPose's one, or the homography's up to four) is
+scored by triangulating the inliers: a point counts when it is in front of both cameras, reprojects within
+``init_reprojection_px`` in both and sees a parallax of at least ``init_min_parallax_deg``. The best
+candidate must have ``init_min_points`` such points, clearly more than the second best (``0.7`` of it at
+most, ORB-SLAM3's ambiguity test), and a median parallax of at least ``init_min_parallax_deg``; otherwise the
+attempt fails with the reason (a static start has no parallax; the caller retries on later frames). The scale
+is fixed by a median point depth of 1 in the reference camera.
+
+:func:`triangulate_views` places one point from two or more views by linear least squares (DLT) and checks
+it (positive depths, reprojection, parallax between the widest pair of rays).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .config import OdometryConfig
+
+
+@dataclass(frozen=True)
+class TwoView:
+    """A successful initialisation. ``T_cur_ref`` ``(4, 4)`` maps reference-camera points into the current
+    camera (unit median depth); ``ids`` ``(P,)`` and ``points_ref`` ``(P, 3)`` the triangulated points in the
+    reference camera; ``model`` "essential" or "homography"; ``median_parallax_deg``."""
+
+    T_cur_ref: np.ndarray
+    ids: np.ndarray
+    points_ref: np.ndarray
+    model: str
+    median_parallax_deg: float
+
+
+def _normalise(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+    return np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1]])
+
+
+def _triangulate_pair(xa: np.ndarray, xb: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Points in camera a from normalised ``xa``, ``xb`` with ``p_b = R p_a + t``. ``(N, 2)`` -> ``(N, 3)``."""
+    P_a = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P_b = np.hstack([R, t.reshape(3, 1)])
+    X = cv2.triangulatePoints(P_a, P_b, xa.T.astype(np.float64), xb.T.astype(np.float64))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (X[:3] / X[3]).T
+
+
+def _score(xa, xb, R, t, fx, config: OdometryConfig):
+    """The points of one candidate motion: ``(good mask, points in a, parallax in degrees)``."""
+    p_a = _triangulate_pair(xa, xb, R, t)
+    p_b = p_a @ R.T + t
+    ok = np.isfinite(p_a).all(axis=1) & (p_a[:, 2] > 0) & (p_b[:, 2] > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err_a = np.linalg.norm(p_a[:, :2] / p_a[:, 2:] - xa, axis=1) * fx
+        err_b = np.linalg.norm(p_b[:, :2] / p_b[:, 2:] - xb, axis=1) * fx
+        centre_b = -R.T @ t
+        ray_a = p_a / np.linalg.norm(p_a, axis=1, keepdims=True)
+        ray_b = (p_a - centre_b) / np.linalg.norm(p_a - centre_b, axis=1, keepdims=True)
+        parallax = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", ray_a, ray_b), -1.0, 1.0)))
+    ok &= (err_a <= config.init_reprojection_px) & (err_b <= config.init_reprojection_px)
+    good = ok & (parallax >= config.init_min_parallax_deg)
+    return good, ok, p_a, parallax
+
+
+def two_view_initialisation(ids_ref: np.ndarray, uv_ref: np.ndarray, ids_cur: np.ndarray, uv_cur: np.ndarray,
+                            K: np.ndarray, config: OdometryConfig) -> TwoView | str:
+    """The initial motion and points between two frames (module docstring), or why not (a sentence).
+
+    Shape: ids ``(N,)`` / ``(M,)`` int64 persistent track ids, uv ``(N, 2)`` / ``(M, 2)`` undistorted pixels, K
+    ``(3, 3)``.
+    """
+    _, rows_ref, rows_cur = np.intersect1d(ids_ref, ids_cur, assume_unique=True, return_indices=True)
+    if len(rows_ref) < config.init_min_matches:
+        return f"{len(rows_ref)} points tracked from the reference frame (need {config.init_min_matches})"
+    ids = np.asarray(ids_ref)[rows_ref]
+    xa, xb = _normalise(uv_ref[rows_ref], K), _normalise(uv_cur[rows_cur], K)
+    fx = float(K[0, 0])
+    threshold = config.init_reprojection_px / fx
+    flow_px = np.median(np.linalg.norm(uv_cur[rows_cur] - uv_ref[rows_ref], axis=1))
+    if flow_px < config.init_min_flow_px:
+        return f"median image motion {flow_px:.1f} px since the reference frame (need {config.init_min_flow_px})"
+    E, mask_e = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=config.ransac_confidence,
+                                     threshold=threshold)
+    H, mask_h = cv2.findHomography(xa, xb, cv2.RANSAC, threshold)
+    inliers_e = mask_e.ravel().astype(bool) if mask_e is not None and E is not None else np.zeros(len(xa), bool)
+    inliers_h = mask_h.ravel().astype(bool) if mask_h is not None and H is not None else np.zeros(len(xa), bool)
+    s_e, s_h = int(inliers_e.sum()), int(inliers_h.sum())
+    if max(s_e, s_h) < config.init_min_points:
+        return f"essential {s_e} and homography {s_h} inliers (need {config.init_min_points})"
+    candidates = []
+    if s_h / max(s_e + s_h, 1) > 0.45:
+        model, inliers = "homography", inliers_h
+        _, rotations, translations, _ = cv2.decomposeHomographyMat(H, np.eye(3))
+        candidates = [(R, t.ravel()) for R, t in zip(rotations, translations)]
+    else:
+        model, inliers = "essential", inliers_e
+        E3 = E[:3] if E.shape[0] > 3 else E  # several solutions stacked: the first is RANSAC's best
+        R1, R2, t = cv2.decomposeEssentialMat(E3)
+        candidates = [(R1, t.ravel()), (R1, -t.ravel()), (R2, t.ravel()), (R2, -t.ravel())]
+    scored = []
+    for R, t in candidates:
+        t = t / max(np.linalg.norm(t), 1e-12)
+        good, ok, p_a, parallax = _score(xa[inliers], xb[inliers], R, t, fx, config)
+        scored.append((int(ok.sum()), int(good.sum()), R, t, good, p_a, parallax))
+    scored.sort(key=lambda s: -s[0])
+    ok_count, good_count, R, t, good, p_a, parallax = scored[0]
+    if good_count < config.init_min_points:
+        return (f"{model} motion: {good_count} points with parallax >= {config.init_min_parallax_deg} deg "
+                f"(need {config.init_min_points})")
+    if len(scored) > 1 and scored[1][0] > 0.7 * ok_count:
+        return f"{model} motion ambiguous: {scored[1][0]} vs {ok_count} points in front of both cameras"
+    median_parallax = float(np.median(parallax[good]))
+    if median_parallax < config.init_min_parallax_deg:
+        return f"median parallax {median_parallax:.2f} deg (need {config.init_min_parallax_deg})"
+    points = p_a[good]
+    scale = 1.0 / float(np.median(points[:, 2]))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t * scale
+    return TwoView(T, ids[inliers][good], points * scale, model, median_parallax)
+
+
+def triangulate_views(T_cam_world: np.ndarray, uv: np.ndarray, K: np.ndarray, max_reprojection_px: float,
+                      min_parallax_deg: float) -> np.ndarray | None:
+    """One world point from ``V >= 2`` views by linear least squares, or None when it fails the checks
+    (module docstring).
+
+    Shape: T_cam_world ``(V, 4, 4)``, uv ``(V, 2)`` undistorted pixels -> ``(3,)``.
+    """
+    x = _normalise(np.asarray(uv, float), K)
+    P = np.asarray(T_cam_world, float)[:, :3, :]
+    A = np.concatenate([x[:, :1] * P[:, 2] - P[:, 0], x[:, 1:] * P[:, 2] - P[:, 1]])
+    _, _, Vt = np.linalg.svd(A)
+    if abs(Vt[-1, 3]) < 1e-12:
+        return None
+    X = Vt[-1, :3] / Vt[-1, 3]
+    p = np.einsum("vij,j->vi", P[:, :, :3], X) + P[:, :, 3]
+    if not (p[:, 2] > 0).all():
+        return None
+    if (np.linalg.norm(p[:, :2] / p[:, 2:] - x, axis=1) * K[0, 0]).max() > max_reprojection_px:
+        return None
+    centres = np.einsum("vji,vj->vi", P[:, :, :3], -P[:, :, 3])
+    rays = X - centres
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    cos = np.clip(rays @ rays.T, -1.0, 1.0)
+    if np.degrees(np.arccos(cos.min())) < min_parallax_deg:
+        return None
+    return X

@@ -80,11 +80,15 @@ class OdometryConfig:
     least ``init_min_parallax_deg`` (also the median's minimum); it retries on every later frame and takes a
     new reference frame once fewer than ``init_min_matches`` points remain tracked from the old one. The
     visual-inertial initialisation (:mod:`.vi_init`) runs once the map spans ``vi_init_s`` seconds and
-    ``vi_init_keyframes`` key-frames (scipy least_squares, at most ``vi_init_iterations`` evaluations).
+    ``vi_init_keyframes`` key-frames (scipy least_squares, at most ``vi_init_iterations`` evaluations) with the
+    accelerometer bias held at zero, as ORB-SLAM3's first one; it is run again over every key-frame of the map,
+    the accelerometer bias estimated (prior ``accel_bias_sigma``), each of ``vi_refine_s`` seconds after the
+    first (ORB-SLAM3's VIBA 1 and 2 at 5 and 15 s).
     Monocular map points are triangulated from every key-frame of the last ``mono_triangulation_keyframes``
     that tracked them (parallax at least ``mono_min_parallax_deg``, reprojection within
     ``init_reprojection_px``); the local bundle adjustment (:mod:`.inertial_ba`) spans the last
-    ``window_keyframes`` key-frames and their map points, the other key-frames observing them held fixed.
+    ``window_keyframes`` key-frames and at most ``mono_max_landmarks`` of their map points, the other
+    key-frames observing them held fixed.
     """
 
     mode: Mode = "stereo"
@@ -150,6 +154,8 @@ class OdometryConfig:
     vi_init_iterations: int = 200
     mono_triangulation_keyframes: int = 10
     mono_min_parallax_deg: float = 1.0
+    mono_max_landmarks: int = 300
+    vi_refine_s: tuple[float, ...] = (5.0, 15.0)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -207,7 +213,9 @@ class OdometryConfig:
                   ("vi_init_keyframes", self.vi_init_keyframes >= 3),
                   ("vi_init_iterations", self.vi_init_iterations >= 1),
                   ("mono_triangulation_keyframes", self.mono_triangulation_keyframes >= 2),
-                  ("mono_min_parallax_deg", self.mono_min_parallax_deg > 0)]
+                  ("mono_min_parallax_deg", self.mono_min_parallax_deg > 0),
+                  ("mono_max_landmarks", self.mono_max_landmarks >= 3),
+                  ("vi_refine_s", all(t > 0 for t in self.vi_refine_s))]
         bad = [name for name, ok in checks if not ok]
         if bad:
             raise InputError(f"OdometryConfig: out-of-range value for {', '.join(bad)}")

@@ -4,7 +4,7 @@
 IMU preintegration, velocity and bias variables, culled key-frames' IMU merged, IMU prediction), with the
 stereo factors replaced by monocular ones on the map (:mod:`.map`):
 
-* Landmarks: the map points observed by at least two window key-frames (at most ``max_landmarks``, the most
+* Landmarks: the map points observed by at least two window key-frames (at most ``mono_max_landmarks``, the most
   observed first), at their map positions; factors ``GenericProjectionFactorCal3_S2`` on the undistorted
   pixel with ``body_P_sensor = T_body_cam`` and a Huber kernel at ``huber_k`` sigmas of ``pixel_sigma``.
   Key-frames outside the window that observe them join as fixed poses (tight priors), as in ORB-SLAM3's
@@ -89,7 +89,7 @@ class MonoLocalBundleAdjustment(LocalBundleAdjustment):
             seen = sum(k in window for k in self.map.points[pid].observations)
             if seen >= 2:
                 ranked.append((-seen, pid))
-        chosen = [pid for _, pid in sorted(ranked)[:cfg.max_landmarks]]
+        chosen = [pid for _, pid in sorted(ranked)[:cfg.mono_max_landmarks]]
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         for kf in self.keyframes:
             values.insert(X(kf.index), gtsam.Pose3(kf.T_world_body))
@@ -128,26 +128,27 @@ class MonoLocalBundleAdjustment(LocalBundleAdjustment):
         return updated
 
     def _outliers(self, result, chosen: list, window: set, updated: dict) -> list[int]:
+        """The landmarks of the module docstring's outlier rule, all observations at once."""
         T_cam_body = np.linalg.inv(self.body_P_cam.matrix())
+        rows, keyframes, uv = [], [], []
+        for row, pid in enumerate(chosen):
+            for index, (u, v, _) in self.map.points[pid].observations.items():
+                rows.append(row)
+                keyframes.append(index)
+                uv.append((u, v))
+        if not rows:
+            return []
+        rows, keyframes, uv = np.array(rows), np.array(keyframes), np.array(uv)
+        order = sorted(set(keyframes.tolist()))
+        T = np.array([np.linalg.inv((updated[k] if k in updated else self.map.keyframes[k].T_world_rect @ T_cam_body)
+                                    @ self.body_P_cam.matrix()) for k in order])
+        which = np.searchsorted(order, keyframes)
+        positions = np.array([self.landmarks[pid] for pid in chosen])[rows]
+        p = np.einsum("nij,nj->ni", T[which, :3, :3], positions) + T[which, :3, 3]
         K = self.calibration.K()
-        T_cam_world: dict[int, np.ndarray] = {}
-        bad = []
-        for pid in chosen:
-            observations = self.map.points[pid].observations
-            for index in observations:
-                if index not in T_cam_world:
-                    T_world_body = updated.get(index)
-                    if T_world_body is None:
-                        T_world_body = self.map.keyframes[index].T_world_rect @ T_cam_body
-                    T_cam_world[index] = np.linalg.inv(T_world_body @ self.body_P_cam.matrix())
-            T = np.array([T_cam_world[index] for index in observations])
-            uv = np.array([observation[:2] for observation in observations.values()])
-            p = np.einsum("nij,j->ni", T[:, :3, :3], self.landmarks[pid]) + T[:, :3, 3]
-            if not (p[:, 2] > 0).all():
-                bad.append(pid)
-                continue
+        with np.errstate(divide="ignore", invalid="ignore"):
             projected = p[:, :2] / p[:, 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
-            chi2 = ((projected - uv) ** 2).sum(axis=1) / self.config.pixel_sigma ** 2
-            if (chi2 > CHI2_MONO).mean() > 0.5:
-                bad.append(pid)
-        return bad
+        chi2 = ((projected - uv) ** 2).sum(axis=1) / self.config.pixel_sigma ** 2
+        behind = np.bincount(rows, p[:, 2] <= 0, len(chosen)) > 0
+        share = np.bincount(rows, ~(chi2 <= CHI2_MONO), len(chosen)) / np.bincount(rows, minlength=len(chosen))
+        return [pid for pid, b, f in zip(chosen, behind, share) if b or f > 0.5]

@@ -25,9 +25,11 @@ Per frame (:meth:`MonoInertialOdometry.process`), a :class:`~keyshot_torch.strea
    bundle adjustment (:mod:`.inertial_ba`; its outliers erased), and key-frame culling (every map point
    counts, inertial gap rule as in stereo-inertial).
 5. **Visual-inertial initialisation** (:mod:`.vi_init`) at the first key-frame once the map spans
-   ``vi_init_s`` seconds and ``vi_init_keyframes`` key-frames (retried at later key-frames when it fails): the
-   map, the key-frames and the frames' relative poses are scaled and rotated into the gravity-aligned world,
-   and the bundle adjustment turns inertial.
+   ``vi_init_s`` seconds and ``vi_init_keyframes`` key-frames (retried at later key-frames when it fails),
+   after one bundle adjustment over the whole monocular map, the accelerometer bias held at zero: the map,
+   the key-frames and the frames' relative poses are scaled and rotated into the gravity-aligned world, and
+   the bundle adjustment turns inertial. It is run again over the whole map, the bias estimated, each of
+   ``vi_refine_s`` seconds after it (the scale and gravity corrections applied the same way).
 
 Poses: each frame keeps its anchor key-frame and its camera pose relative to it (``T_anchorcam_cam``, whose
 translation scales with the map), so a similarity applied to the key-frames carries the frames along.
@@ -60,6 +62,7 @@ from .stereo_vo import RECOVERY, OdometryResult, TrackingFailure
 from .vi_init import initialise_inertial
 
 LATEST = np.iinfo(np.int64).max
+ZERO_ACCEL_BIAS_SIGMA = 1e-5  # m/s^2: the first initialisation holds the bias at zero (ORB-SLAM3: prior 1e10)
 
 
 class UndistortedTracker:
@@ -67,7 +70,7 @@ class UndistortedTracker:
     the pinhole of ``camera`` and corners tracked with persistent ids."""
 
     def __init__(self, camera: Camera, features: FeatureConfig = FeatureConfig()):
-        self.front_end = front_end if front_end is not None else UndistortedTracker(camera, features)
+        self.tracker = FeatureTracker(features)
         self._maps = None
         if camera.is_distorted:
             self._maps = cv2.initUndistortRectifyMap(camera.K, np.array(camera.distortion, float), None, camera.K,
@@ -150,6 +153,8 @@ class MonoInertialOdometry:
         self._init: dict | None = None
         self._vi: dict | None = None
         self._vi_attempts: list[str] = []
+        self._refined: set[float] = set()
+        self._vi_t_ns = 0
         self._finished = False
 
     # ------------------------------------------------------------------------------------------ the loop
@@ -180,7 +185,7 @@ class MonoInertialOdometry:
                 return [FrameObservation(index=record.index, t_ns=record.t_ns, point_ids=record.ids, uv=record.uv,
                                          image_size=(self.camera.width, self.camera.height), imu=frame.imu)]
         else:
-            if self._vi is None:
+            if self._vi is None or len(self._refined) < len(self.config.vi_refine_s):
                 self._imu_log = concatenate_imu(self._imu_log, frame.imu)
             started = time.perf_counter()
             self._remember(record)
@@ -396,7 +401,7 @@ class MonoInertialOdometry:
         self._imu = self._imu.between(record.t_ns, LATEST)
         if cfg.cull_keyframes:
             self._cull(record.index)
-        if self._vi is None and self._init is not None:
+        if self._init is not None:
             self._initialise_inertial(record)
 
     def _apply_poses(self, updated: dict) -> None:
@@ -453,32 +458,44 @@ class MonoInertialOdometry:
     # ------------------------------------------------------------------------------------------ inertial init
 
     def _initialise_inertial(self, record: _Frame) -> None:
+        """The visual-inertial initialisation once the map is long enough, then its refinements (``vi_refine_s``)."""
         cfg = self.config
         indices = sorted(self.map.keyframes)
         span_s = (record.t_ns - self.map.keyframes[indices[0]].t_ns) * 1e-9
-        if span_s < cfg.vi_init_s or len(indices) < cfg.vi_init_keyframes:
+        first = self._vi is None
+        since_s = (record.t_ns - self._vi_t_ns) * 1e-9 if self._vi is not None else 0.0
+        due = [t for t in cfg.vi_refine_s if t not in self._refined and since_s >= t]
+        if first and (span_s < cfg.vi_init_s or len(indices) < cfg.vi_init_keyframes) or not first and not due:
             return
         started = time.perf_counter()
-        everything = [KeyframeData(k, self.map.keyframes[k].t_ns, self._keyframe_cam[k] @ self.T_cam_body,
-                                   np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)) for k in indices]
-        self._apply_poses(self.back_end.optimise_all(everything))
-        self._erase_outliers()
+        if first:  # ORB-SLAM3's global bundle adjustment of the monocular map before it
+            everything = [KeyframeData(k, self.map.keyframes[k].t_ns, self._keyframe_cam[k] @ self.T_cam_body,
+                                       np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)) for k in indices]
+            self._apply_poses(self.back_end.optimise_all(everything))
+            self._erase_outliers()
         t_ns = np.array([self.map.keyframes[k].t_ns for k in indices], np.int64)
         poses = np.array([self.map.keyframes[k].T_world_rect for k in indices])
         blocks = [self._imu_log.between(int(a), int(b)) for a, b in zip(t_ns[:-1], t_ns[1:])]
-        vi = initialise_inertial(t_ns, poses, blocks, self.imu_model, self.T_body_cam, cfg)
+        vi = initialise_inertial(t_ns, poses, blocks, self.imu_model, self.T_body_cam, cfg,
+                                 accel_bias_sigma=ZERO_ACCEL_BIAS_SIGMA if first else None)
         if isinstance(vi, str):
             self._vi_attempts.append(f"key-frame {record.index}: {vi}")
             return
         self._rescale(vi.scale, vi.R_world_visual)
         velocities = dict(zip(indices, vi.velocities))
-        window = [kf.index for kf in self.back_end.keyframes]
-        self.back_end.start_inertial({k: velocities[k] for k in window}, vi.bias)
-        self._imu_log = ImuSamples.empty()
-        self._vi = {"frame_index": record.index, "seconds": (record.t_ns - self._first_t_ns) * 1e-9,
-                    "keyframes": len(indices), "scale": vi.scale, "linear_scale": vi.linear_scale,
-                    "accel_bias": vi.bias[:3].tolist(), "gyro_bias": vi.bias[3:].tolist(), "cost": vi.cost,
-                    "solve_s": time.perf_counter() - started}
+        self.back_end.start_inertial({kf.index: velocities[kf.index] for kf in self.back_end.keyframes}, vi.bias)
+        summary = {"frame_index": record.index, "seconds": (record.t_ns - self._first_t_ns) * 1e-9,
+                   "keyframes": len(indices), "scale": vi.scale, "linear_scale": vi.linear_scale,
+                   "accel_bias": vi.bias[:3].tolist(), "gyro_bias": vi.bias[3:].tolist(), "cost": vi.cost,
+                   "solve_s": time.perf_counter() - started}
+        if first:
+            self._vi = {**summary, "refinements": []}
+            self._vi_t_ns = record.t_ns
+        else:
+            self._vi["refinements"].append(summary)
+            self._refined.update(due)
+        if len(self._refined) == len(cfg.vi_refine_s):
+            self._imu_log = ImuSamples.empty()
 
     def _rescale(self, scale: float, R: np.ndarray) -> None:
         """Apply ``x -> scale R x`` to the map, the key-frames (map, back end) and the frames' relative poses."""

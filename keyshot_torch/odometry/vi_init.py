@@ -13,9 +13,10 @@ visual frame's), each key-frame's velocity in that world and one accelerometer a
    rotated onto ``-z`` of the world), scipy's least_squares refines the gravity direction (two angles), the log
    scale, the velocities and the two biases on the whitened residuals of gtsam's ``CombinedImuFactor``
    (rotation, velocity and position, the poses fixed up to the similarity), with the biases held near zero by
-   priors of ``accel_bias_sigma`` and ``gyro_bias_sigma``. (ORB-SLAM3 holds the accelerometer bias at zero in
-   its first initialisation; on the test flight of ``tests/test_mono_inertial.py``, whose accelerometer bias is
-   0.04-0.06 m/s^2, that left a 4 % scale error against 0.6 % with the bias estimated.)
+   priors of ``accel_bias_sigma`` and ``gyro_bias_sigma``. The caller holds the accelerometer bias at zero
+   (a tiny sigma) at the first initialisation, as ORB-SLAM3 does: over two or three seconds it is barely
+   observable and absorbs the monocular map's errors instead (measured on a synthetic MH_01 world, seed 1:
+   0.15-0.38 m/s^2 estimated for a true 0, and a 3 % scale error), and estimates it at the later refinements.
 
 The run fails (a sentence, the caller retries later) with fewer than 3 key-frames, a non-positive scale, or an
 optimisation that does not converge.
@@ -52,12 +53,15 @@ def _pose(R: np.ndarray, p: np.ndarray) -> gtsam.Pose3:
 
 
 def initialise_inertial(t_ns: np.ndarray, T_visual_cam: np.ndarray, imu: list[ImuSamples], model: ImuModel,
-                        T_body_cam: np.ndarray, config: OdometryConfig) -> ViInitialisation | str:
+                        T_body_cam: np.ndarray, config: OdometryConfig,
+                        accel_bias_sigma: float | None = None) -> ViInitialisation | str:
     """Scale, gravity, velocities and biases (module docstring), or why it failed.
 
     Shape: t_ns ``(N,)`` key-frame times, T_visual_cam ``(N, 4, 4)`` camera poses, imu ``N - 1`` sample blocks
-    (block k covers ``(t_k, t_{k+1}]``), T_body_cam ``(4, 4)``.
+    (block k covers ``(t_k, t_{k+1}]``), T_body_cam ``(4, 4)``. ``accel_bias_sigma`` overrides the config's
+    prior (a tiny value holds the bias at zero).
     """
+    accel_bias_sigma = config.accel_bias_sigma if accel_bias_sigma is None else accel_bias_sigma
     n = len(t_ns)
     if n < 3:
         return f"{n} key-frames (need 3)"
@@ -104,14 +108,23 @@ def initialise_inertial(t_ns: np.ndarray, T_visual_cam: np.ndarray, imu: list[Im
         R, s, v, bias = unpack(theta)
         bias_gtsam = gtsam.imuBias.ConstantBias(bias[:3], bias[3:])
         poses = [_pose(R @ R_body[k], R @ (s * centres[k] + lever[k])) for k in range(n)]
-        out = [bias[:3] / config.accel_bias_sigma, bias[3:] / config.gyro_bias_sigma]
+        out = [bias[:3] / accel_bias_sigma, bias[3:] / config.gyro_bias_sigma]
         for k, factor in enumerate(factors):
             error = factor.evaluateError(poses[k], v[k], poses[k + 1], v[k + 1], bias_gtsam, bias_gtsam)
             out.append(whiten[k] @ np.asarray(error)[:9])
         return np.concatenate(out)
 
     theta0 = np.r_[0.0, 0.0, np.log(s0), v0.ravel(), np.zeros(6)]
-    fit = least_squares(residuals, theta0, method="trf", x_scale="jac", max_nfev=config.vi_init_iterations)
+    # Which parameters each residual reads: the bias priors their biases; pair k gravity, scale, v_k, v_k+1, biases.
+    sparsity = np.zeros((6 + 9 * (n - 1), len(theta0)), bool)
+    sparsity[:6, 3 + 3 * n:] = np.eye(6, dtype=bool)
+    for k in range(n - 1):
+        rows = slice(6 + 9 * k, 15 + 9 * k)
+        sparsity[rows, :3] = True
+        sparsity[rows, 3 + 3 * k:9 + 3 * k] = True
+        sparsity[rows, 3 + 3 * n:] = True
+    fit = least_squares(residuals, theta0, method="trf", x_scale="jac", jac_sparsity=sparsity, tr_solver="lsmr",
+                        max_nfev=config.vi_init_iterations)
     if fit.status <= 0:
         return f"inertial-only optimisation did not converge ({fit.message})"
     R, s, v, bias = unpack(fit.x)

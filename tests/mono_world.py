@@ -32,11 +32,11 @@ def flight_poses(t_s: np.ndarray, static_s: float = 0.0) -> np.ndarray:
     """``T_world_body`` ``(N, 4, 4)``: hover for ``static_s`` seconds, then a smooth figure with yaw, roll and
     pitch swings, 1.5 m above the floor of a 10 m box centred at the origin."""
     s = np.maximum(np.asarray(t_s, float) - static_s, 0.0)
-    ramp = 1.0 - np.exp(-(s / 0.6) ** 2)  # starts at rest with zero velocity and acceleration
+    ramp = 1.0 - np.exp(-(s / 0.3) ** 2)  # starts at rest with zero velocity and acceleration
     T = np.tile(np.eye(4), (len(s), 1, 1))
-    T[:, 0, 3] = ramp * 1.2 * np.sin(0.55 * s)
-    T[:, 1, 3] = ramp * 0.8 * (1 - np.cos(0.45 * s))
-    T[:, 2, 3] = 1.5 + ramp * 0.3 * np.sin(0.9 * s)
+    T[:, 0, 3] = ramp * 1.2 * np.sin(0.7 * s)
+    T[:, 1, 3] = ramp * 0.8 * (1 - np.cos(0.6 * s))
+    T[:, 2, 3] = 1.5 + ramp * 0.3 * np.sin(1.1 * s)
     for k in range(len(s)):
         T[k, :3, :3] = so3_exp(ramp[k] * np.array([0.15 * np.sin(0.7 * s[k]), 0.12 * np.sin(0.5 * s[k]),
                                                    0.35 * np.sin(0.3 * s[k])])) @ BODY_LEVEL

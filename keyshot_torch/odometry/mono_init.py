@@ -5,7 +5,8 @@ reference frame and the current one, the ids both track give normalised correspo
 fitted by RANSAC, the essential matrix (cv2.findEssentialMat, a general scene) and the homography
 (cv2.findHomography, a plane or a pure rotation); as ORB-SLAM3 does, the homography is chosen when it explains
 the matches at least as well (``R_H = S_H / (S_H + S_E) > 0.45`` with ``S`` the inlier counts), and is decomposed
-(cv2.decomposeHomographyMat). Each candidate motion (recoverPose's one, or the homography's up to four) is
+(cv2.decomposeHomographyMat); when the preferred model gives no acceptable motion (a dominant plane seen with a
+few off-plane points leaves the homography's two solutions ambiguous), the other one is tried. Each candidate motion (recoverPose's one, or the homography's up to four) is
 scored by triangulating the inliers: a point counts when it is in front of both cameras, reprojects within
 ``init_reprojection_px`` in both and sees a parallax of at least ``init_min_parallax_deg``. The best
 candidate must have ``init_min_points`` such points, clearly more than the second best (``0.7`` of it at
@@ -69,6 +70,39 @@ def _score(xa, xb, R, t, fx, config: OdometryConfig):
     return good, ok, p_a, parallax
 
 
+def _homography_motions(H: np.ndarray) -> list:
+    _, rotations, translations, _ = cv2.decomposeHomographyMat(H, np.eye(3))
+    return [(R, t.ravel()) for R, t in zip(rotations, translations)]
+
+
+def _essential_motions(E: np.ndarray) -> list:
+    R1, R2, t = cv2.decomposeEssentialMat(E[:3])  # several solutions stacked: the first is RANSAC's best
+    return [(R1, t.ravel()), (R1, -t.ravel()), (R2, t.ravel()), (R2, -t.ravel())]
+
+
+def _best_motion(xa: np.ndarray, xb: np.ndarray, candidates: list, fx: float, config: OdometryConfig):
+    """The candidate motion with most points in front of both cameras, with its points, or why none is
+    good enough (too few points with parallax, ambiguous, too little median parallax)."""
+    scored = []
+    for R, t in candidates:
+        t = t / max(np.linalg.norm(t), 1e-12)
+        good, ok, p_a, parallax = _score(xa, xb, R, t, fx, config)
+        scored.append((int(ok.sum()), int(good.sum()), R, t, good, p_a, parallax))
+    if not scored:
+        return "no candidate"
+    scored.sort(key=lambda item: -item[0])
+    ok_count, good_count, R, t, good, p_a, parallax = scored[0]
+    if good_count < config.init_min_points:
+        return (f"{good_count} points with parallax >= {config.init_min_parallax_deg} deg "
+                f"(need {config.init_min_points})")
+    if len(scored) > 1 and scored[1][0] > 0.7 * ok_count:
+        return f"ambiguous, {scored[1][0]} vs {ok_count} points in front of both cameras"
+    median_parallax = float(np.median(parallax[good]))
+    if median_parallax < config.init_min_parallax_deg:
+        return f"median parallax {median_parallax:.2f} deg (need {config.init_min_parallax_deg})"
+    return R, t, good, p_a, median_parallax
+
+
 def two_view_initialisation(ids_ref: np.ndarray, uv_ref: np.ndarray, ids_cur: np.ndarray, uv_cur: np.ndarray,
                             K: np.ndarray, config: OdometryConfig) -> TwoView | str:
     """The initial motion and points between two frames (module docstring), or why not (a sentence).
@@ -94,31 +128,20 @@ def two_view_initialisation(ids_ref: np.ndarray, uv_ref: np.ndarray, ids_cur: np
     s_e, s_h = int(inliers_e.sum()), int(inliers_h.sum())
     if max(s_e, s_h) < config.init_min_points:
         return f"essential {s_e} and homography {s_h} inliers (need {config.init_min_points})"
-    candidates = []
-    if s_h / max(s_e + s_h, 1) > 0.45:
-        model, inliers = "homography", inliers_h
-        _, rotations, translations, _ = cv2.decomposeHomographyMat(H, np.eye(3))
-        candidates = [(R, t.ravel()) for R, t in zip(rotations, translations)]
+    models = {"homography": (inliers_h, _homography_motions(H) if s_h else []),
+              "essential": (inliers_e, _essential_motions(E) if s_e else [])}
+    order = ["homography", "essential"] if s_h / max(s_e + s_h, 1) > 0.45 else ["essential", "homography"]
+    reasons = []
+    for model in order:
+        inliers, candidates = models[model]
+        found = _best_motion(xa[inliers], xb[inliers], candidates, fx, config)
+        if isinstance(found, str):
+            reasons.append(f"{model} motion: {found}")
+            continue
+        R, t, good, p_a, median_parallax = found
+        break
     else:
-        model, inliers = "essential", inliers_e
-        E3 = E[:3] if E.shape[0] > 3 else E  # several solutions stacked: the first is RANSAC's best
-        R1, R2, t = cv2.decomposeEssentialMat(E3)
-        candidates = [(R1, t.ravel()), (R1, -t.ravel()), (R2, t.ravel()), (R2, -t.ravel())]
-    scored = []
-    for R, t in candidates:
-        t = t / max(np.linalg.norm(t), 1e-12)
-        good, ok, p_a, parallax = _score(xa[inliers], xb[inliers], R, t, fx, config)
-        scored.append((int(ok.sum()), int(good.sum()), R, t, good, p_a, parallax))
-    scored.sort(key=lambda s: -s[0])
-    ok_count, good_count, R, t, good, p_a, parallax = scored[0]
-    if good_count < config.init_min_points:
-        return (f"{model} motion: {good_count} points with parallax >= {config.init_min_parallax_deg} deg "
-                f"(need {config.init_min_points})")
-    if len(scored) > 1 and scored[1][0] > 0.7 * ok_count:
-        return f"{model} motion ambiguous: {scored[1][0]} vs {ok_count} points in front of both cameras"
-    median_parallax = float(np.median(parallax[good]))
-    if median_parallax < config.init_min_parallax_deg:
-        return f"median parallax {median_parallax:.2f} deg (need {config.init_min_parallax_deg})"
+        return "; ".join(reasons)
     points = p_a[good]
     scale = 1.0 / float(np.median(points[:, 2]))
     T = np.eye(4)

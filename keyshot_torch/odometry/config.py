@@ -77,10 +77,12 @@ class OdometryConfig:
     the local map, ``tracking`` is not read): the two-view initialisation (:mod:`.mono_init`) needs
     ``init_min_matches`` points tracked from its reference frame, a median image motion of
     ``init_min_flow_px``, and ``init_min_points`` points within ``init_reprojection_px`` whose parallax is at
-    least ``init_min_parallax_deg`` (also the median's minimum); it retries on every later frame and takes a
+    least ``init_min_parallax_deg`` (also the median's minimum) and a rotation within
+    ``init_max_gyro_error_deg`` of the gyroscope's; it retries on every later frame and takes a
     new reference frame once fewer than ``init_min_matches`` points remain tracked from the old one. The
     visual-inertial initialisation (:mod:`.vi_init`) runs once the map spans ``vi_init_s`` seconds and
-    ``vi_init_keyframes`` key-frames (scipy least_squares, at most ``vi_init_iterations`` evaluations) with the
+    ``vi_init_keyframes`` key-frames (scipy least_squares, at most ``vi_init_iterations`` evaluations, the key-frame
+    poses' errors ``vi_init_rotation_sigma_rad`` and ``vi_init_position_sigma_m`` added to the IMU's) with the
     accelerometer bias held at zero, as ORB-SLAM3's first one; it is run again over every key-frame of the map,
     the accelerometer bias estimated (prior ``accel_bias_sigma``), each of ``vi_refine_s`` seconds after the
     first (ORB-SLAM3's VIBA 1 and 2 at 5 and 15 s).
@@ -149,9 +151,12 @@ class OdometryConfig:
     init_min_points: int = 60
     init_min_parallax_deg: float = 1.0
     init_reprojection_px: float = 2.0
+    init_max_gyro_error_deg: float = 2.0
     vi_init_s: float = 2.0
     vi_init_keyframes: int = 10
     vi_init_iterations: int = 200
+    vi_init_rotation_sigma_rad: float = 0.002
+    vi_init_position_sigma_m: float = 0.002
     mono_triangulation_keyframes: int = 10
     mono_min_parallax_deg: float = 1.0
     mono_max_landmarks: int = 300
@@ -209,9 +214,12 @@ class OdometryConfig:
                   ("init_min_matches", self.init_min_matches >= 8), ("init_min_flow_px", self.init_min_flow_px >= 0),
                   ("init_min_points", 8 <= self.init_min_points <= self.init_min_matches),
                   ("init_min_parallax_deg", self.init_min_parallax_deg > 0),
-                  ("init_reprojection_px", self.init_reprojection_px > 0), ("vi_init_s", self.vi_init_s > 0),
+                  ("init_reprojection_px", self.init_reprojection_px > 0),
+                  ("init_max_gyro_error_deg", self.init_max_gyro_error_deg > 0), ("vi_init_s", self.vi_init_s > 0),
                   ("vi_init_keyframes", self.vi_init_keyframes >= 3),
                   ("vi_init_iterations", self.vi_init_iterations >= 1),
+                  ("vi_init_rotation_sigma_rad", self.vi_init_rotation_sigma_rad > 0),
+                  ("vi_init_position_sigma_m", self.vi_init_position_sigma_m > 0),
                   ("mono_triangulation_keyframes", self.mono_triangulation_keyframes >= 2),
                   ("mono_min_parallax_deg", self.mono_min_parallax_deg > 0),
                   ("mono_max_landmarks", self.mono_max_landmarks >= 3),

@@ -3,16 +3,18 @@
 :func:`two_view_initialisation` (ORB-SLAM3's ``MonocularInitialization``, with OpenCV's models): between a
 reference frame and the current one, the ids both track give normalised correspondences. Two models are
 fitted by RANSAC, the essential matrix (cv2.findEssentialMat, a general scene) and the homography
-(cv2.findHomography, a plane or a pure rotation); as ORB-SLAM3 does, the homography is chosen when it explains
-the matches at least as well (``R_H = S_H / (S_H + S_E) > 0.45`` with ``S`` the inlier counts), and is decomposed
-(cv2.decomposeHomographyMat); when the preferred model gives no acceptable motion (a dominant plane seen with a
-few off-plane points leaves the homography's two solutions ambiguous), the other one is tried. Each candidate motion (recoverPose's one, or the homography's up to four) is
-scored by triangulating the inliers: a point counts when it is in front of both cameras, reprojects within
-``init_reprojection_px`` in both and sees a parallax of at least ``init_min_parallax_deg``. The best
-candidate must have ``init_min_points`` such points, clearly more than the second best (``0.7`` of it at
-most, ORB-SLAM3's ambiguity test), and a median parallax of at least ``init_min_parallax_deg``; otherwise the
-attempt fails with the reason (a static start has no parallax; the caller retries on later frames). The scale
-is fixed by a median point depth of 1 in the reference camera.
+(cv2.findHomography, a plane or a pure rotation). Every candidate motion of each (the essential matrix's four,
+the homography's up to four, cv2.decomposeHomographyMat) is scored on the inliers of either model by
+triangulating them: a point counts when it is in front of both cameras, reprojects within
+``init_reprojection_px`` in both and sees a parallax of at least ``init_min_parallax_deg``. Scoring the
+homography's solutions on the off-plane points too resolves its two-fold ambiguity when a wall dominates the
+view (ORB-SLAM3 scores them on the homography's inliers only and gives up when tied). A model's best candidate
+must have ``init_min_points`` such points, clearly more than its second best (``0.7`` of it at most, ORB-SLAM3's
+ambiguity test), and a median parallax of at least ``init_min_parallax_deg``; of the two models' accepted
+motions the one with most points in front wins. Otherwise the attempt fails with the reason (a static start
+has no parallax; the caller retries on later frames). The winner is refined on the Sampson distances of its
+points (:func:`refine_essential`) and its points triangulated again; when the gyroscope's rotation between the two frames is given, a motion that
+rotates differently (a small baseline can trade rotation for translation) is refused. The scale is fixed by a median point depth of 1 in the reference camera.
 
 :func:`triangulate_views` places one point from two or more views by linear least squares (DLT) and checks
 it (positive depths, reprojection, parallax between the widest pair of rays).
@@ -23,7 +25,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.optimize import least_squares
 
+from ..geometry import skew, so3_exp, so3_log
 from .config import OdometryConfig
 
 
@@ -80,6 +84,31 @@ def _essential_motions(E: np.ndarray) -> list:
     return [(R1, t.ravel()), (R1, -t.ravel()), (R2, t.ravel()), (R2, -t.ravel())]
 
 
+def _sampson(xa: np.ndarray, xb: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Sampson distances of normalised correspondences to ``x_b^T E x_a = 0``. ``(N, 2)`` -> ``(N,)``."""
+    ha, hb = np.column_stack([xa, np.ones(len(xa))]), np.column_stack([xb, np.ones(len(xb))])
+    Ea, Eb = ha @ E.T, hb @ E
+    return np.einsum("ij,ij->i", hb, Ea) / np.sqrt(Ea[:, 0] ** 2 + Ea[:, 1] ** 2 + Eb[:, 0] ** 2 + Eb[:, 1] ** 2)
+
+
+def refine_essential(xa: np.ndarray, xb: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` (``|t| = 1``) refined on the Sampson distances of the correspondences (scipy least_squares with
+    a soft-L1 loss; OpenCV's RANSAC returns a minimal-sample model). Shape: xa, xb ``(N, 2)``."""
+    t = t / np.linalg.norm(t)
+    basis = np.linalg.svd(t.reshape(1, 3))[2][1:]  # two directions orthogonal to t
+
+    def motion(p):
+        direction = t + basis.T @ p[3:]
+        return so3_exp(p[:3]) @ R, direction / np.linalg.norm(direction)
+
+    def residuals(p):
+        R_, t_ = motion(p)
+        return _sampson(xa, xb, skew(t_) @ R_)
+
+    fit = least_squares(residuals, np.zeros(5), loss="soft_l1", f_scale=1e-3)
+    return motion(fit.x)
+
+
 def _best_motion(xa: np.ndarray, xb: np.ndarray, candidates: list, fx: float, config: OdometryConfig):
     """The candidate motion with most points in front of both cameras, with its points, or why none is
     good enough (too few points with parallax, ambiguous, too little median parallax)."""
@@ -100,15 +129,19 @@ def _best_motion(xa: np.ndarray, xb: np.ndarray, candidates: list, fx: float, co
     median_parallax = float(np.median(parallax[good]))
     if median_parallax < config.init_min_parallax_deg:
         return f"median parallax {median_parallax:.2f} deg (need {config.init_min_parallax_deg})"
-    return R, t, good, p_a, median_parallax
+    return R, t, good, p_a, median_parallax, ok_count
 
 
 def two_view_initialisation(ids_ref: np.ndarray, uv_ref: np.ndarray, ids_cur: np.ndarray, uv_cur: np.ndarray,
-                            K: np.ndarray, config: OdometryConfig) -> TwoView | str:
+                            K: np.ndarray, config: OdometryConfig,
+                            R_cur_ref_gyro: np.ndarray | None = None) -> TwoView | str:
     """The initial motion and points between two frames (module docstring), or why not (a sentence).
 
+    ``R_cur_ref_gyro``: the cameras' relative rotation integrated from the gyroscope, if known; a motion whose
+    rotation differs from it by more than ``init_max_gyro_error_deg`` is refused.
+
     Shape: ids ``(N,)`` / ``(M,)`` int64 persistent track ids, uv ``(N, 2)`` / ``(M, 2)`` undistorted pixels, K
-    ``(3, 3)``.
+    ``(3, 3)``, R_cur_ref_gyro ``(3, 3)``.
     """
     _, rows_ref, rows_cur = np.intersect1d(ids_ref, ids_cur, assume_unique=True, return_indices=True)
     if len(rows_ref) < config.init_min_matches:
@@ -120,7 +153,7 @@ def two_view_initialisation(ids_ref: np.ndarray, uv_ref: np.ndarray, ids_cur: np
     flow_px = np.median(np.linalg.norm(uv_cur[rows_cur] - uv_ref[rows_ref], axis=1))
     if flow_px < config.init_min_flow_px:
         return f"median image motion {flow_px:.1f} px since the reference frame (need {config.init_min_flow_px})"
-    E, mask_e = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=config.ransac_confidence,
+    E, mask_e = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.USAC_ACCURATE, prob=config.ransac_confidence,
                                      threshold=threshold)
     H, mask_h = cv2.findHomography(xa, xb, cv2.RANSAC, threshold)
     inliers_e = mask_e.ravel().astype(bool) if mask_e is not None and E is not None else np.zeros(len(xa), bool)
@@ -128,20 +161,26 @@ def two_view_initialisation(ids_ref: np.ndarray, uv_ref: np.ndarray, ids_cur: np
     s_e, s_h = int(inliers_e.sum()), int(inliers_h.sum())
     if max(s_e, s_h) < config.init_min_points:
         return f"essential {s_e} and homography {s_h} inliers (need {config.init_min_points})"
-    models = {"homography": (inliers_h, _homography_motions(H) if s_h else []),
-              "essential": (inliers_e, _essential_motions(E) if s_e else [])}
-    order = ["homography", "essential"] if s_h / max(s_e + s_h, 1) > 0.45 else ["essential", "homography"]
-    reasons = []
-    for model in order:
-        inliers, candidates = models[model]
-        found = _best_motion(xa[inliers], xb[inliers], candidates, fx, config)
-        if isinstance(found, str):
-            reasons.append(f"{model} motion: {found}")
-            continue
-        R, t, good, p_a, median_parallax = found
-        break
-    else:
-        return "; ".join(reasons)
+    inliers = inliers_e | inliers_h
+    results = {}
+    for model, candidates in (("homography", _homography_motions(H) if s_h else []),
+                              ("essential", _essential_motions(E) if s_e else [])):
+        results[model] = _best_motion(xa[inliers], xb[inliers], candidates, fx, config)
+    accepted = [(found[5], model) for model, found in results.items() if not isinstance(found, str)]
+    if not accepted:
+        return "; ".join(f"{model} motion: {found}" for model, found in results.items())
+    _, model = max(accepted)
+    R, t, good, p_a, median_parallax, _ = results[model]
+    R, t = refine_essential(xa[inliers][good], xb[inliers][good], R, t)
+    good, _, p_a, parallax = _score(xa[inliers], xb[inliers], R, t, fx, config)
+    if good.sum() < config.init_min_points:
+        return f"{model} motion: {int(good.sum())} good points after refinement (need {config.init_min_points})"
+    median_parallax = float(np.median(parallax[good]))
+    if R_cur_ref_gyro is not None:
+        error = np.degrees(np.linalg.norm(so3_log(R @ np.asarray(R_cur_ref_gyro).T)))
+        if error > config.init_max_gyro_error_deg:
+            return (f"{model} motion rotates {error:.1f} deg away from the gyroscope's rotation "
+                    f"(at most {config.init_max_gyro_error_deg})")
     points = p_a[good]
     scale = 1.0 / float(np.median(points[:, 2]))
     T = np.eye(4)

@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import interpolate_pose
+from ..geometry import interpolate_pose, so3_exp
 from ..selectors.base import Selector
 from ..stream import discard, drive
 from ..tracking.corners import FeatureConfig, FeatureTracker, check_gray
@@ -238,7 +238,7 @@ class MonoInertialOdometry:
             return False
         self._attempts += 1
         two_view = two_view_initialisation(reference.ids, reference.uv, record.ids, record.uv, self.camera.K,
-                                           self.config)
+                                           self.config, self._gyro_rotation(reference.t_ns, record.t_ns))
         if isinstance(two_view, str):
             self._last_reason = f"frame {record.index} against frame {reference.index}: {two_view}"
             shared = np.intersect1d(reference.ids, record.ids, assume_unique=True)
@@ -264,6 +264,18 @@ class MonoInertialOdometry:
                       "failed_attempts": self._attempts - 1, "model": two_view.model,
                       "median_parallax_deg": two_view.median_parallax_deg, "points": len(points)}
         return True
+
+    def _gyro_rotation(self, start_ns: int, end_ns: int) -> np.ndarray:
+        """``R_cam_end_cam_start`` integrated from the gyroscope samples ``start < t <= end`` (bias 0)."""
+        block = self._imu.between(start_ns, end_ns)
+        R_body_imu = self.imu_model.T_body_imu[:3, :3]
+        R = np.eye(3)  # R_start_body_now
+        previous = start_ns
+        for t, gyro in zip(block.t_ns.tolist(), block.gyro_rad_s):
+            R = R @ so3_exp(R_body_imu @ gyro * (t - previous) * 1e-9)
+            previous = t
+        R_cam = self.T_body_cam[:3, :3]
+        return (R_cam.T @ R @ R_cam).T
 
     def _seed(self, points: dict, reference: _Frame, current: _Frame) -> None:
         uv_ref = dict(zip(reference.ids.tolist(), reference.uv))

@@ -12,7 +12,11 @@ visual frame's), each key-frame's velocity in that world and one accelerometer a
 2. **Inertial-only optimisation** (ORB-SLAM3's ``InertialOptimization``): starting from the alignment (gravity
    rotated onto ``-z`` of the world), scipy's least_squares refines the gravity direction (two angles), the log
    scale, the velocities and the two biases on the whitened residuals of gtsam's ``CombinedImuFactor``
-   (rotation, velocity and position, the poses fixed up to the similarity), with the biases held near zero by
+   (rotation, velocity and position, the poses fixed up to the similarity), each pair's covariance the
+   preintegration's plus the key-frame poses' own errors (``vi_init_rotation_sigma_rad`` on the rotation,
+   ``vi_init_position_sigma_m`` on the position, ``sqrt(2)`` of it over the pair's time on the velocity; the
+   monocular map's poses are a few millimetres and a tenth of a degree off, tens of times the IMU's own noise
+   over half a second, which otherwise drives the scale), with the biases held near zero by
    priors of ``accel_bias_sigma`` and ``gyro_bias_sigma``. The caller holds the accelerometer bias at zero
    (a tiny sigma) at the first initialisation, as ORB-SLAM3 does: over two or three seconds it is barely
    observable and absorbs the monocular map's errors instead (measured on a synthetic MH_01 world, seed 1:
@@ -97,7 +101,12 @@ def initialise_inertial(t_ns: np.ndarray, T_visual_cam: np.ndarray, imu: list[Im
     v0 = x[4:].reshape(n, 3) @ R0.T
 
     # 2. inertial-only refinement
-    whiten = [np.linalg.cholesky(np.linalg.inv(pim.preintMeasCov()[:9, :9])).T for pim in pims]
+    # gtsam's residual order: rotation, position, velocity; the key-frame poses' own errors added to the IMU's.
+    whiten = []
+    for k, pim in enumerate(pims):
+        visual = np.r_[np.full(3, config.vi_init_rotation_sigma_rad ** 2), np.full(3, config.vi_init_position_sigma_m ** 2),
+                       np.full(3, 2 * (config.vi_init_position_sigma_m / dt[k]) ** 2)]
+        whiten.append(np.linalg.cholesky(np.linalg.inv(pim.preintMeasCov()[:9, :9] + np.diag(visual))).T)
     factors = [gtsam.CombinedImuFactor(0, 1, 2, 3, 4, 5, pim) for pim in pims]
 
     def unpack(theta):

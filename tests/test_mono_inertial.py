@@ -102,27 +102,45 @@ def test_triangulation_rejects_views_without_parallax():
     assert triangulate_views(poses[:1].repeat(2, axis=0), uv[[0, 0]], CAMERA.K, 1.0, 1.0) is None
 
 
-def test_run_with_a_static_start_initialises_late_then_tracks_to_scale():
+def _scale_error(result, world) -> float:
+    _, _, scale, _ = umeyama(result.T_world_body[:, :3, 3], world.true_body_poses(result.t_ns)[:, :3, 3],
+                             with_scale=True)
+    return abs(scale - 1.0)
+
+
+def test_run_with_a_static_start_initialises_late_then_tracks():
     """1 s hovering, then 6 s of flight (the ORB-SLAM3 imu_monocular rules). Measured: initialised at 1.3 s
-    after 25 failed attempts, the inertial initialisation at 4.5 s, Sim(3) ATE 9 mm, SE(3) ATE 10 mm, scale
-    error 0.2 %, no tracking failure."""
+    after 25 failed attempts, the inertial initialisation at 3.75 s, Sim(3) ATE 9 mm, scale error 3.3 % (the
+    first inertial initialisation holds the accelerometer bias, here 0.04-0.06 m/s^2, at zero; the refinement
+    5 s later is past the end), no tracking failure."""
     world = mono_world(seconds=7.0, seed=0, static_s=1.0)
     result = _odometry(world).run(world.frames)
     start = result.initialisation
     assert start["seconds"] >= 1.0 and start["failed_attempts"] >= 15
     assert start["frames"] == start["frame_index"] + 1
-    assert start["inertial"] is not None
+    assert start["inertial"] is not None and start["inertial"]["refinements"] == []
     assert result.failures == []
     assert result.map_stats["keyframes_alive"] >= 3
     ref = Trajectory.from_poses(world.t_ns, world.true_body_poses(world.t_ns))
     assert ate(ref, result.trajectory, "sim3").rmse < 0.03
-    assert ate(ref, result.trajectory, "se3").rmse < 0.05
-    _, _, scale, _ = umeyama(result.T_world_body[:, :3, 3], world.true_body_poses(result.t_ns)[:, :3, 3],
-                             with_scale=True)
-    assert abs(scale - 1.0) < 0.02
+    assert _scale_error(result, world) < 0.08
     up = result.T_world_body[-1, :3, :3].T @ np.array([0.0, 0.0, 1.0])  # gravity-aligned world: z is up
     up_true = world.true_body_poses(result.t_ns[-1:])[0, :3, :3].T @ np.array([0.0, 0.0, 1.0])
     assert _angle_deg(up, up_true) < 2.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_inertial_refinement_brings_the_scale_within_two_percent(seed):
+    """11 s (1 s hovering): the refinement 5 s after the inertial initialisation estimates the accelerometer
+    bias. Measured: scale error 1.4 % (seed 0) and 0.3 % (seed 1), Sim(3) ATE 9-11 mm, SE(3) 12-16 mm."""
+    world = mono_world(seconds=11.0, seed=seed, static_s=1.0)
+    result = _odometry(world).run(world.frames)
+    assert len(result.initialisation["inertial"]["refinements"]) == 1
+    assert result.failures == []
+    assert _scale_error(result, world) < 0.02
+    ref = Trajectory.from_poses(world.t_ns, world.true_body_poses(world.t_ns))
+    assert ate(ref, result.trajectory, "se3").rmse < 0.04
 
 
 def test_geometric_selector_runs_on_the_monocular_map_normals():

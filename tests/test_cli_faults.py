@@ -125,6 +125,24 @@ def edit_csv(relative: str, line: int, text: str) -> Callable[[Path], None]:
     return edit
 
 
+def drop_csv_rows(relative: str, start: int, stop: int) -> Callable[[Path], None]:
+    """Remove the data rows ``start <= row < stop`` (0: the first after the header)."""
+    def edit(root: Path) -> None:
+        path = root / relative
+        lines = path.read_text().splitlines()
+        path.write_text("\n".join(lines[:1 + start] + lines[1 + stop:]) + "\n")
+    return edit
+
+
+def blank_images(relative: str) -> Callable[[Path], None]:
+    """Every PNG under ``relative`` replaced by a uniform gray image of its size (nothing to track)."""
+    def edit(root: Path) -> None:
+        for png in (root / relative).glob("*.png"):
+            image = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+            cv2.imwrite(str(png), np.full_like(image, 128))
+    return edit
+
+
 RANDOM = np.random.default_rng(1).bytes(3000)
 TUM = "".join(f"{t}.0 {0.1 * t} 0 0 0 0 0 1\n" for t in range(10))
 
@@ -220,6 +238,15 @@ CASES = [
          expect="frames", out="{t}/o"),
     case("odometry-bad-mode", "odometry", "{w}", "--selector", "interval", "--mode", "mono", "--out", "{t}/o",
          expect="--mode", out="{t}/o"),
+    case("odometry-mono-inertial-without-imu", "odometry", "{t}/w", "--selector", "interval", "--mode",
+         "mono-inertial", "--out", "{t}/o", setup=world_copy(lambda root: shutil.rmtree(root / "mav0" / "imu0")),
+         expect="mode 'mono-inertial' needs imu0", out="{t}/o"),
+    case("odometry-mono-inertial-imu-gap", "odometry", "{t}/w", "--selector", "interval", "--mode",
+         "mono-inertial", "--out", "{t}/o", setup=world_copy(drop_csv_rows("mav0/imu0/data.csv", 40, 160)),
+         expect="gap of 0.6", out="{t}/o"),
+    case("odometry-mono-inertial-never-initialises", "odometry", "{t}/w", "--selector", "interval", "--mode",
+         "mono-inertial", "--out", "{t}/o", setup=world_copy(blank_images("mav0/cam0/data")),
+         expect="never initialised", out="{t}/o"),
     case("odometry-malformed-config", "odometry", "{w}", "--selector", "interval", "--config", "{t}/o.yaml",
          "--out", "{t}/o", setup=write("o.yaml", ":\n  - ]\n"), expect="o.yaml", out="{t}/o"),
     case("odometry-out-is-input", "odometry", "{w}", "--selector", "interval", "--out", "{w}",

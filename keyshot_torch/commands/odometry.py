@@ -23,7 +23,8 @@ def odometry_command(sequence: str | Path, selector_name: str, selector_params: 
 
     Raises:
         InputError: bad mode, selector or parameters, a sequence without cam1 (or without imu0 in
-            stereo-inertial mode), a selector needing what the front end does not give.
+            an inertial mode, or, in mono-inertial mode, an IMU gap over 0.5 s), a selector needing what the front end
+            does not give, a mono-inertial run that never initialises.
     """
     inputs = (sequence, config_path, *inputs)
     if out_dir is not None:

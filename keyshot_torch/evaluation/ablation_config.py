@@ -4,7 +4,7 @@ Layout of the file (unknown keys are rejected by name)::
 
     kind: slam                 # "slam": odometry scored by ATE; "keyshot": the key-shot method scored on labels
     seeds: [0, 1]              # default [0]
-    modes: [stereo, stereo-inertial]   # slam only; default [stereo]
+    modes: [stereo, stereo-inertial]   # slam only; default [stereo]; mono-inertial uses the left camera
     frames: 400                # optional: only the first frames of every sequence (worlds are generated cut)
     sequences:
       - configs/synth/euroc_mh01.yaml            # a synthetic world config, generated per seed on demand
@@ -29,8 +29,8 @@ its default). Relative paths (sequences, and string parameters that contain a ``
 resolved by :func:`~keyshot_torch.config.project_path` (the working directory, then the project root of the config
 file, the folder holding ``configs/``) and stored absolute, so workers started elsewhere find them. Everything
 that can be checked without running is checked at load: selectors are built with their parameters for every mode,
-KeyShotConfig overrides are parsed, synthetic configs are read (a slam grid needs a stereo rig, stereo-inertial an
-IMU), keyshot sequences need labels.
+KeyShotConfig overrides are parsed, synthetic configs are read (a slam grid needs a stereo rig, stereo-inertial
+and mono-inertial an IMU), keyshot sequences need labels.
 """
 from __future__ import annotations
 
@@ -204,8 +204,9 @@ def _check_synthetic(spec: SequenceSpec, kind: str, modes: tuple[str, ...], wher
         resolve_data_path(config.euroc.groundtruth, spec.path)
     if kind == "slam" and not config.rig.stereo:
         raise InputError(f"{where} ({spec.path}): a slam grid needs a stereo rig (rig.stereo: true)")
-    if kind == "slam" and "stereo-inertial" in modes and not config.imu.enabled:
-        raise InputError(f"{where} ({spec.path}): mode stereo-inertial needs the IMU (imu.enabled: true)")
+    for mode in ("stereo-inertial", "mono-inertial"):
+        if kind == "slam" and mode in modes and not config.imu.enabled:
+            raise InputError(f"{where} ({spec.path}): mode {mode} needs the IMU (imu.enabled: true)")
 
 
 def _sequence(entry: SequenceEntry, index: int, kind: str, modes: tuple[str, ...], config_path: Path | None

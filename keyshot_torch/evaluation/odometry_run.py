@@ -1,4 +1,4 @@
-"""Key-frame stereo(-inertial) odometry with one selector, scored by ATE.
+"""Key-frame stereo(-inertial) or mono-inertial odometry with one selector, scored by ATE.
 
 Outputs in ``out_dir`` (all computed first, written to a temporary folder next to it, then each file moved
 into ``out_dir`` by an atomic rename, so a failed run leaves no partial output):
@@ -19,9 +19,13 @@ into ``out_dir`` by an atomic rename, so a failed run leaves no partial output):
   (:func:`odometry_timing`), the only output that differs between two identical runs;
 * ``trajectory.png`` (with ground truth): top view and error over time (evaluation/plots).
 
-Selector parameters follow the mode where the user leaves them unset: ORB-SLAM3's ``sensor`` is ``stereo`` or
-``imu_stereo``, and the geometric selector's IMU trigger is on only in stereo-inertial mode (a vision-only run
-uses no IMU anywhere).
+In mono-inertial mode ``metrics.json`` also holds ``initialisation`` (when the map and the IMU were
+initialised, failed attempts, scale and biases; :class:`~keyshot_torch.odometry.mono_vo.MonoInertialOdometry`)
+and ``timing.json`` an ``initialisation`` stage.
+
+Selector parameters follow the mode where the user leaves them unset: ORB-SLAM3's ``sensor`` is ``stereo``,
+``imu_stereo`` or ``imu_monocular``, and the geometric selector's IMU trigger is on only in the inertial modes
+(a vision-only run uses no IMU anywhere).
 """
 from __future__ import annotations
 

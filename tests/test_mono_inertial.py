@@ -99,7 +99,9 @@ def test_triangulation_rejects_views_without_parallax():
     uv = np.array([CAMERA.K @ (X + p[:3, 3]) for p in poses])
     uv = uv[:, :2] / uv[:, 2:]
     assert np.allclose(triangulate_views(poses, uv, CAMERA.K, 1.0, 1.0), X, atol=1e-6)
-    assert triangulate_views(poses[:1].repeat(2, axis=0), uv[[0, 0]], CAMERA.K, 1.0, 1.0) is None
+    assert np.isnan(triangulate_views(poses[:1].repeat(2, axis=0), uv[[0, 0]], CAMERA.K, 1.0, 1.0)).all()
+    far = triangulate_views(poses, np.stack([uv, uv + [[0.0, 0.0], [0.0, 0.0], [0.0, 30.0]]]), CAMERA.K, 1.0, 1.0)
+    assert np.allclose(far[0], X, atol=1e-6) and np.isnan(far[1]).all()  # 30 px off in one view: refused
 
 
 def _scale_error(result, world) -> float:

@@ -16,8 +16,9 @@ has no parallax; the caller retries on later frames). The winner is refined on t
 points (:func:`refine_essential`) and its points triangulated again; when the gyroscope's rotation between the two frames is given, a motion that
 rotates differently (a small baseline can trade rotation for translation) is refused. The scale is fixed by a median point depth of 1 in the reference camera.
 
-:func:`triangulate_views` places one point from two or more views by linear least squares (DLT) and checks
-it (positive depths, reprojection, parallax between the widest pair of rays).
+:func:`triangulate_views` places points from two or more views by linear least squares (DLT, batched over the
+points seen by the same views) and checks them (positive depths, reprojection, parallax between the widest pair
+of rays).
 """
 from __future__ import annotations
 
@@ -189,28 +190,31 @@ def two_view_initialisation(ids_ref: np.ndarray, uv_ref: np.ndarray, ids_cur: np
 
 
 def triangulate_views(T_cam_world: np.ndarray, uv: np.ndarray, K: np.ndarray, max_reprojection_px: float,
-                      min_parallax_deg: float) -> np.ndarray | None:
-    """One world point from ``V >= 2`` views by linear least squares, or None when it fails the checks
-    (module docstring).
+                      min_parallax_deg: float) -> np.ndarray:
+    """World points seen in the same ``V >= 2`` views, each by linear least squares (DLT), NaN rows where a
+    point fails the checks (module docstring).
 
-    Shape: T_cam_world ``(V, 4, 4)``, uv ``(V, 2)`` undistorted pixels -> ``(3,)``.
+    Shape: T_cam_world ``(V, 4, 4)``, uv ``(P, V, 2)`` undistorted pixels (or ``(V, 2)`` for one point) ->
+    ``(P, 3)`` (or ``(3,)``).
     """
-    x = _normalise(np.asarray(uv, float), K)
+    uv = np.asarray(uv, float)
+    single = uv.ndim == 2
+    uv = uv[None] if single else uv
+    n_points, n_views = uv.shape[:2]
+    x = _normalise(uv.reshape(-1, 2), K).reshape(n_points, n_views, 2)
     P = np.asarray(T_cam_world, float)[:, :3, :]
-    A = np.concatenate([x[:, :1] * P[:, 2] - P[:, 0], x[:, 1:] * P[:, 2] - P[:, 1]])
-    _, _, Vt = np.linalg.svd(A)
-    if abs(Vt[-1, 3]) < 1e-12:
-        return None
-    X = Vt[-1, :3] / Vt[-1, 3]
-    p = np.einsum("vij,j->vi", P[:, :, :3], X) + P[:, :, 3]
-    if not (p[:, 2] > 0).all():
-        return None
-    if (np.linalg.norm(p[:, :2] / p[:, 2:] - x, axis=1) * K[0, 0]).max() > max_reprojection_px:
-        return None
-    centres = np.einsum("vji,vj->vi", P[:, :, :3], -P[:, :, 3])
-    rays = X - centres
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    cos = np.clip(rays @ rays.T, -1.0, 1.0)
-    if np.degrees(np.arccos(cos.min())) < min_parallax_deg:
-        return None
-    return X
+    A = np.concatenate([x[:, :, :1] * P[None, :, 2] - P[None, :, 0], x[:, :, 1:] * P[None, :, 2] - P[None, :, 1]],
+                       axis=1)  # (P, 2V, 4)
+    h = np.linalg.svd(A)[2][:, -1]  # (P, 4)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = h[:, :3] / h[:, 3:]
+        p = np.einsum("vij,nj->nvi", P[:, :, :3], X) + P[None, :, :, 3]
+        error = np.linalg.norm(p[:, :, :2] / p[:, :, 2:] - x, axis=2).max(axis=1) * K[0, 0]
+        centres = np.einsum("vji,vj->vi", P[:, :, :3], -P[:, :, 3])
+        rays = X[:, None, :] - centres[None]
+        rays /= np.linalg.norm(rays, axis=2, keepdims=True)
+        cos = np.einsum("nai,nbi->nab", rays, rays).reshape(n_points, -1).min(axis=1)
+    ok = ((np.abs(h[:, 3]) > 1e-12) & (p[:, :, 2] > 0).all(axis=1) & (error <= max_reprojection_px)
+          & (np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) >= min_parallax_deg))
+    X = np.where(ok[:, None], X, np.nan)
+    return X[0] if single else X

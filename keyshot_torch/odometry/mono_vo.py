@@ -443,14 +443,17 @@ class MonoInertialOdometry:
             for row in rows.tolist():
                 views[int(ids[row])][k] = uv[row]
         T_cam_world = {k: np.linalg.inv(self.map.keyframes[k].T_world_rect) for k in recent}
+        groups: dict[tuple, list[int]] = {}  # the same views: one batched triangulation
         for pid, seen in views.items():
-            if len(seen) < 2:
-                continue
-            keys = list(seen)
-            position = triangulate_views(np.array([T_cam_world[k] for k in keys]), np.array([seen[k] for k in keys]),
-                                         self.camera.K, cfg.init_reprojection_px, cfg.mono_min_parallax_deg)
-            if position is not None:
-                self.map.add_point(pid, position, seen)
+            if len(seen) >= 2:
+                groups.setdefault(tuple(seen), []).append(pid)
+        for keys, pids in groups.items():
+            uv = np.array([[views[pid][k] for k in keys] for pid in pids])
+            positions = triangulate_views(np.array([T_cam_world[k] for k in keys]), uv, self.camera.K,
+                                          cfg.init_reprojection_px, cfg.mono_min_parallax_deg)
+            for pid, position in zip(pids, positions):
+                if np.isfinite(position).all():
+                    self.map.add_point(pid, position, views[pid])
 
     def _cull(self, current: int) -> None:
         cfg = self.config

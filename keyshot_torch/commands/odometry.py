@@ -35,11 +35,12 @@ def odometry_command(sequence: str | Path, selector_name: str, selector_params: 
         raise InputError(f"odometry frames: expected a positive frame count, got {frames}")
     result, params = run_odometry(seq, selector_name, selector_params, config, progress, stop=frames)
     metrics, plot = odometry_metrics(seq, result)
+    tracking = "local-map" if config.monocular else config.tracking  # mono-inertial always tracks on the map
     metrics.update(selector=selector_name, selector_params=params, mode=config.mode, back_end=config.back_end,
-                   tracking=config.tracking, sequence=str(seq.root), config=to_dict(config))
+                   tracking=tracking, sequence=str(seq.root), config=to_dict(config))
     if out_dir is not None:
         write_odometry(result, metrics, plot, out_dir, inputs)
-    summary = {"selector": selector_name, "mode": config.mode, "back_end": config.back_end, "tracking": config.tracking,
+    summary = {"selector": selector_name, "mode": config.mode, "back_end": config.back_end, "tracking": tracking,
                "frames": result.frames, "keyframes": len(result.keyframes),
                "tracking_failures": len(result.failures),
                "ate_rmse_m": metrics["ate"]["rmse"] if metrics["ate"] else None,

@@ -120,6 +120,7 @@ class MonoInertialOdometry:
             raise InputError("odometry mode 'mono-inertial' needs the IMU (imu0 with its sensor.yaml noise "
                              "densities); this sequence has none")
         self.config, self.selector, self.imu_model = config, selector, imu
+        cv2.setRNGSeed(config.seed)  # the two-view RANSACs draw from OpenCV's generator: identical runs agree
         self.camera = Camera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy,
                              T_body_cam=np.asarray(camera.T_body_cam, float), rate_hz=camera.rate_hz)
         self.T_body_cam = np.asarray(camera.T_body_cam, float)

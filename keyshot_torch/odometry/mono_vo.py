@@ -44,10 +44,11 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import interpolate_pose, so3_exp
+from ..geometry import interpolate_pose
 from ..selectors.base import Selector
 from ..stream import discard, drive
-from ..tracking.corners import FeatureConfig, FeatureTracker, check_gray
+from ..tracking.corners import FeatureConfig
+from ..tracking.mono import UndistortedTracker
 from ..tracking.mappoints import MapPoints
 from ..tracking.normals import NormalConfig, estimate_normals
 from ..types import Camera, Decision, Frame, FrameObservation, ImuSamples, MapCounts
@@ -59,31 +60,10 @@ from .local_tracking import LocalMapTrack, refine_pose, track_local_map
 from .map import KeyframeMap
 from .mono_init import two_view_initialisation, triangulate_views
 from .stereo_vo import RECOVERY, OdometryResult, TrackingFailure
-from .vi_init import initialise_inertial
+from .vi_init import gyro_rotation, initialise_inertial
 
 LATEST = np.iinfo(np.int64).max
 ZERO_ACCEL_BIAS_SIGMA = 1e-5  # m/s^2: the first initialisation holds the bias at zero (ORB-SLAM3: prior 1e10)
-
-
-class UndistortedTracker:
-    """The default front end: the left image (a :class:`Frame`'s, or a stereo frame's left one) undistorted to
-    the pinhole of ``camera`` and corners tracked with persistent ids."""
-
-    def __init__(self, camera: Camera, features: FeatureConfig = FeatureConfig()):
-        self.tracker = FeatureTracker(features)
-        self._maps = None
-        if camera.is_distorted:
-            self._maps = cv2.initUndistortRectifyMap(camera.K, np.array(camera.distortion, float), None, camera.K,
-                                                     (camera.width, camera.height), cv2.CV_16SC2)
-
-    def track(self, frame) -> tuple[np.ndarray, np.ndarray]:
-        """Shape: -> ids ``(K,)`` int64, uv ``(K, 2)`` undistorted pixels."""
-        image = frame.left if hasattr(frame, "left") else frame.image
-        gray = check_gray(image, f"frame {frame.index}")
-        if self._maps is not None:
-            gray = cv2.remap(gray, *self._maps, cv2.INTER_LINEAR)
-        ids, uv = self.tracker.track(gray)
-        return ids.copy(), uv.astype(float)
 
 
 @dataclass
@@ -267,14 +247,8 @@ class MonoInertialOdometry:
         return True
 
     def _gyro_rotation(self, start_ns: int, end_ns: int) -> np.ndarray:
-        """``R_cam_end_cam_start`` integrated from the gyroscope samples ``start < t <= end`` (bias 0)."""
-        block = self._imu.between(start_ns, end_ns)
-        R_body_imu = self.imu_model.T_body_imu[:3, :3]
-        R = np.eye(3)  # R_start_body_now
-        previous = start_ns
-        for t, gyro in zip(block.t_ns.tolist(), block.gyro_rad_s):
-            R = R @ so3_exp(R_body_imu @ gyro * (t - previous) * 1e-9)
-            previous = t
+        """``R_cam_end_cam_start`` from the gyroscope samples ``start < t <= end`` (bias 0)."""
+        R = gyro_rotation(self._imu.between(start_ns, end_ns), start_ns, self.imu_model.T_body_imu[:3, :3])
         R_cam = self.T_body_cam[:3, :3]
         return (R_cam.T @ R @ R_cam).T
 

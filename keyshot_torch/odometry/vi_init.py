@@ -56,6 +56,16 @@ def _pose(R: np.ndarray, p: np.ndarray) -> gtsam.Pose3:
     return gtsam.Pose3(gtsam.Rot3(R), p)
 
 
+def gyro_rotation(samples: ImuSamples, start_ns: int, R_body_imu: np.ndarray) -> np.ndarray:
+    """``R_start_end`` of the body from the gyroscope samples (each held since the previous one, the first since
+    ``start_ns``; bias 0). Shape: R_body_imu ``(3, 3)`` -> ``(3, 3)``."""
+    R, previous = np.eye(3), start_ns
+    for t, gyro in zip(samples.t_ns.tolist(), samples.gyro_rad_s):
+        R = R @ so3_exp(R_body_imu @ gyro * (t - previous) * 1e-9)
+        previous = t
+    return R
+
+
 def initialise_inertial(t_ns: np.ndarray, T_visual_cam: np.ndarray, imu: list[ImuSamples], model: ImuModel,
                         T_body_cam: np.ndarray, config: OdometryConfig,
                         accel_bias_sigma: float | None = None) -> ViInitialisation | str:

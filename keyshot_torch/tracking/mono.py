@@ -1,11 +1,12 @@
-"""The monocular 2D front end (a video or an image folder): corners tracked frame to frame with persistent ids."""
+"""Monocular 2D front ends: corners tracked frame to frame with persistent ids, for a video or an image folder
+(:class:`MonoFrontEnd`) and for the mono-inertial odometry on a calibrated camera (:class:`UndistortedTracker`)."""
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
 from ..errors import InputError
-from ..types import Frame, FrameObservation
+from ..types import Camera, Frame, FrameObservation
 from .corners import FeatureConfig, FeatureTracker, check_gray
 
 MONO_MAX_WIDTH = 800
@@ -40,3 +41,24 @@ class MonoFrontEnd:
         return FrameObservation(index=frame.index, t_ns=int(frame.t_ns), image_size=(gray.shape[1], gray.shape[0]),
                                 point_ids=ids.copy(), uv=uv.astype(float), T_world_cam=T_world_cam, imu=frame.imu,
                                 image=gray if self.keep_image else None)
+
+
+class UndistortedTracker:
+    """The default front end: the left image (a :class:`Frame`'s, or a stereo frame's left one) undistorted to
+    the pinhole of ``camera`` and corners tracked with persistent ids."""
+
+    def __init__(self, camera: Camera, features: FeatureConfig = FeatureConfig()):
+        self.tracker = FeatureTracker(features)
+        self._maps = None
+        if camera.is_distorted:
+            self._maps = cv2.initUndistortRectifyMap(camera.K, np.array(camera.distortion, float), None, camera.K,
+                                                     (camera.width, camera.height), cv2.CV_16SC2)
+
+    def track(self, frame) -> tuple[np.ndarray, np.ndarray]:
+        """Shape: -> ids ``(K,)`` int64, uv ``(K, 2)`` undistorted pixels."""
+        image = frame.left if hasattr(frame, "left") else frame.image
+        gray = check_gray(image, f"frame {frame.index}")
+        if self._maps is not None:
+            gray = cv2.remap(gray, *self._maps, cv2.INTER_LINEAR)
+        ids, uv = self.tracker.track(gray)
+        return ids.copy(), uv.astype(float)

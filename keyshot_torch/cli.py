@@ -56,6 +56,31 @@ def cmd_video(args: argparse.Namespace) -> None:
     _print_summary(summary)
 
 
+def cmd_frames(args: argparse.Namespace) -> None:
+    from .commands.frames import frames_command
+
+    summary = frames_command(args.input, args.out, budget=args.budget, selector=args.selector,
+                             output_format=args.format, sfm=args.sfm, config_path=args.config, camera=args.camera,
+                             overwrite=args.overwrite, progress=not args.quiet)
+    if summary["truncated"]:
+        print(f"keyshot frames: warning: {args.input}: the video ended before the frames it declares "
+              "(truncated or damaged?); the run covers the frames read", file=sys.stderr)
+    if summary["unreadable_skipped"]:
+        print(f"keyshot frames: warning: {summary['unreadable_skipped']} unreadable frame(s) skipped "
+              "(listed in selection.json)", file=sys.stderr)
+    _print_summary(summary)
+
+
+def cmd_sfm(args: argparse.Namespace) -> None:
+    from .commands.sfm import sfm_command
+
+    summary = sfm_command(args.folder, truth=args.truth, max_image_size=args.max_image_size)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_summary(summary)
+
+
 def cmd_score(args: argparse.Namespace) -> None:
     from .commands.score import score_command, score_many_command
 
@@ -219,6 +244,40 @@ def build_parser() -> argparse.ArgumentParser:
                    help="YAML of KeyShotConfig, e.g. 'analysis_rate_hz: null' or 'appearance: {grid: [16, 12]}' "
                         "(default: the method's published values)")
     p.add_argument("--overwrite", action="store_true", help="replace the run folder if it exists")
+
+    from .frames.run import FORMATS
+    from .frames.selection import SELECTORS
+
+    p = add("frames", cmd_frames, "Frames for reconstruction (COLMAP, nerfstudio, Gaussian splatting) from a video, "
+            "image folder or EuRoC folder: keeps frames that overlap enough, none while the camera stands still, "
+            "the sharpest near each position; writes images/ at full resolution, frames.csv, report.html and, "
+            "with --sfm, a COLMAP model (sparse/0) and transforms.json.")
+    p.add_argument("input", type=Path, metavar="INPUT")
+    p.add_argument("--out", type=Path, required=True, help="run folder (must not exist or be empty)")
+    count = p.add_mutually_exclusive_group()
+    count.add_argument("--budget", type=int, default=None, metavar="N", help="keep N frames")
+    count.add_argument("--auto", action="store_true", help="let the selection choose the count (the default)")
+    p.add_argument("--selector", choices=SELECTORS, default="keyshot",
+                   help="keyshot: the selection for reconstruction; uniform, sharpest (per window): baselines "
+                        "(need --budget); all: every analysed frame")
+    p.add_argument("--format", choices=FORMATS, default="images",
+                   help="colmap adds sparse/0, nerfstudio also transforms.json (both run SfM)")
+    p.add_argument("--sfm", action="store_true", help="run the SfM judge: sparse/0, sfm.json, transforms.json")
+    p.add_argument("--camera", default=None, metavar="FX,FY,CX,CY",
+                   help="pinhole intrinsics of the full images for SfM (a EuRoC folder's cam0 is used by itself)")
+    p.add_argument("--config", type=Path, default=None, help="YAML of FramesConfig (selection:, sfm:, image_format)")
+    p.add_argument("--overwrite", action="store_true", help="replace the run folder if it exists")
+
+    p = add("sfm", cmd_sfm, "The SfM judge (pycolmap, SIFT on the CPU, incremental mapping) on a folder of images "
+            "or a `keyshot frames` run folder: registered images, models, 3D points, reprojection error, track "
+            "length, time; writes DIR/sfm.json and DIR/sparse/.")
+    p.add_argument("folder", type=Path, metavar="DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--truth", type=Path, default=None,
+                   help="a synthetic world (EuRoC layout with ground truth): also the camera-centre ATE after "
+                        "Sim(3) alignment (found by itself for a run folder of such a world)")
+    p.add_argument("--max-image-size", type=int, default=None,
+                   help="SIFT on images shrunk to this long side (default: SfmConfig.max_image_size)")
 
     p = add("score", cmd_score, "Score key-shot runs against labels.json (segment boundaries, revisits) beside "
             "PySceneDetect and uniform sampling.")

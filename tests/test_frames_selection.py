@@ -32,8 +32,8 @@ def test_covered_fraction_of_known_shifts_and_zoom():
     shift = np.eye(3)
     shift[0, 2] = -128  # a quarter of the width
     assert covered_fraction(shift, SIZE) == pytest.approx(0.75, abs=1e-3)
-    zoom = np.diag([2.0, 2.0, 1.0])  # the earlier frame magnified twice about the origin covers all of it
-    assert covered_fraction(zoom, SIZE) == pytest.approx(1.0, abs=1e-3)
+    zoom = np.diag([2.0, 2.0, 1.0])  # moving in: the later frame shows a quarter of the earlier one
+    assert covered_fraction(zoom, SIZE) == pytest.approx(0.25, abs=1e-3)
     assert covered_fraction(np.diag([0.5, 0.5, 1.0]), SIZE) == pytest.approx(0.25, abs=1e-3)
 
 

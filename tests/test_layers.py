@@ -23,7 +23,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("selectors",),
     ("odometry", "reconstruction", "capture"),
     ("evaluation",),
-    ("training", "export"),
+    ("training", "export", "frames"),
     ("commands",),
     ("demo", "api"),
     ("cli", "keyshot_torch"),

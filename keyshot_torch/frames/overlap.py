@@ -27,8 +27,10 @@ def step_matrices(motion: np.ndarray) -> np.ndarray:
 
 
 def covered_fraction(T_later_kept: np.ndarray, size: tuple[int, int]) -> float:
-    """The share of a ``size = (width, height)`` frame covered by an earlier frame mapped by ``(3, 3)``
-    ``T_later_kept`` (earlier pixels -> later pixels); 0 when the map is degenerate."""
+    """The overlap of two ``size = (width, height)`` frames related by ``(3, 3)`` ``T_later_kept`` (earlier pixels
+    -> later pixels): their common area over the larger of the two areas in the later frame's pixels, so that
+    moving towards the scene (the earlier frame mapped larger) counts as a change as moving sideways does; 0 when
+    the map is degenerate."""
     width, height = size
     corners = np.array([[0, 0], [width, 0], [width, height], [0, height]], dtype=np.float64)
     mapped = corners @ T_later_kept[:2, :2].T + T_later_kept[:2, 2]
@@ -37,4 +39,5 @@ def covered_fraction(T_later_kept: np.ndarray, size: tuple[int, int]) -> float:
     if np.linalg.det(T_later_kept[:2, :2]) <= 1e-9:  # collapsed or mirrored
         return 0.0
     area, _ = cv2.intersectConvexConvex(corners.astype(np.float32), mapped.astype(np.float32))
-    return float(np.clip(area / (width * height), 0.0, 1.0))
+    mapped_area = abs(np.linalg.det(T_later_kept[:2, :2])) * width * height
+    return float(np.clip(area / max(width * height, mapped_area), 0.0, 1.0))

@@ -154,8 +154,9 @@ def run_sfm(image_dir: str | Path, work_dir: str | Path, config: SfmConfig | Non
 
 def _result(pycolmap, models: list, images: int, seconds: float, matching: str, sparse_dir: Path) -> SfmResult:
     models = sorted((m for m in models if m.num_reg_images() > 0), key=lambda m: -m.num_reg_images())
-    if sparse_dir.exists():
-        shutil.rmtree(sparse_dir)
+    sparse_dir.mkdir(parents=True, exist_ok=True)
+    for old in sparse_dir.iterdir():  # models of an earlier run
+        shutil.rmtree(old) if old.is_dir() else old.unlink()
     for i, model in enumerate(models):
         (sparse_dir / str(i)).mkdir(parents=True)
         model.write(sparse_dir / str(i))

@@ -14,7 +14,7 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev,sfm]"
 	# PySceneDetect (a comparison baseline) requires the non-headless OpenCV, which would break the headless
 	# one: install it without its dependencies (click, platformdirs and tqdm come with the dev extra).
 	$(BIN)/python -m pip install --quiet --no-deps "scenedetect==0.7.3"

@@ -14,7 +14,10 @@ Steps (each writes one folder of ``out``; the page shows their pictures and tabl
    of the hand-held world with it beside an analytic selector (JSON-line events).
 5. ``reconstruction/``: dense stereo, voxel merging and the Poisson surface of the key-frames of the
    key-shot method's longest segment (ground-truth poses), with accuracy against the true geometry.
-6. ``ablation/``: a small ablation grid (``configs/ablation/demo_small.yaml``).
+6. ``frames/``: frames for reconstruction from the hand-held world's cam0 (``keyshot frames --budget
+   FRAMES_BUDGET --sfm``): the kept images, the COLMAP model, ``transforms.json`` and the registered camera path
+   against the truth (when pycolmap, the ``sfm`` extra, is installed; else the step says so and is skipped).
+7. ``ablation/``: a small ablation grid (``configs/ablation/demo_small.yaml``).
 
 The wall-clock times (per step, the odometry's milliseconds per frame, the capture latencies, the
 reconstruction's seconds) go to ``timing.json`` beside ``index.html``, not into the page, so two identical demo
@@ -47,6 +50,7 @@ EUROC_FRAMES = 300
 EUROC_START_S = 5.0  # V1_01's drone hovers for its first seconds
 SELECTORS = ("geometric", "orbslam3")
 EUROC_TRAJECTORIES = ("MH_01_easy.txt", "V1_01_easy_original.txt")
+FRAMES_BUDGET = 24  # frames for reconstruction: SfM of 24 512x384 images takes about 30 s on 2 cores
 
 
 class _Steps:
@@ -133,10 +137,22 @@ def _policy(out: Path, progress: bool) -> tuple[dict, str]:
     return metrics, exported
 
 
+def _frames(frames_command, world: Path, out: Path, progress: bool) -> dict:
+    """``keyshot frames --sfm`` on the world, or a note when pycolmap is missing."""
+    from .frames.sfm import INSTALL_HINT
+
+    try:
+        import pycolmap  # noqa: F401  (only whether the sfm extra is installed)
+    except ImportError:
+        return {"skipped": INSTALL_HINT}
+    return frames_command(world, out, budget=FRAMES_BUDGET, sfm=True, overwrite=True, progress=progress)
+
+
 def run_demo(out: Path, progress: bool = True) -> Path:
     """Run the demo into ``out`` and return the path of its ``index.html``."""
     from .commands.ablate import ablate_command
     from .commands.capture import capture_command
+    from .commands.frames import frames_command
     from .commands.odometry import odometry_command
     from .commands.reconstruct import reconstruct_command
     from .commands.score import score_command
@@ -146,7 +162,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
     check_output(out, (PROJECT_ROOT / "configs", PROJECT_ROOT / ".." / "shared" / "data" / "euroc_gt"), kind="into")
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    steps = _Steps(7, progress)
+    steps = _Steps(8, progress)
     results: dict = {}
     with steps("synthetic worlds"):
         handheld, euroc = _worlds(out, progress)
@@ -169,6 +185,8 @@ def run_demo(out: Path, progress: bool = True) -> Path:
         results["reconstruction"] = reconstruct_command(handheld, out / "reconstruction", ground_truth=True,
                                                         keyframes_csv=out / "segment_keyframes.csv",
                                                         progress=progress)
+    with steps("frames for reconstruction, judged by SfM"):
+        results["frames"] = _frames(frames_command, handheld, out / "frames", progress)
     with steps("small ablation"):
         with _in_project():
             results["ablation"] = ablate_command(_project_file(ABLATION_CONFIG), out / "ablation",
@@ -213,12 +231,26 @@ def _img(path: str, width: int = 900) -> str:
     return f'<a href="{href(path)}"><img src="{href(path)}" width="{width}" alt="{html.escape(path, quote=True)}"></a>'
 
 
+def _frames_section(summary: dict) -> str:
+    if "skipped" in summary or not summary:
+        return f"<p>Skipped: {html.escape(summary.get('skipped', 'not run'))}</p>"
+    shown = {k: v for k, v in summary.items() if k not in ("out", "report", "input")}
+    links = [_link("frames/report.html", "The frames report"), _link("frames/frames.csv")]
+    if summary.get("sfm_registered"):
+        links += [_link("frames/transforms.json"), _link("frames/sfm.json")]
+    picture = _img("frames/camera_path.png", 700) if summary.get("sfm_registered", 0) >= 2 else ""
+    return (f"<p>{FRAMES_BUDGET} frames of the hand-held world's cam0 chosen by the selection for reconstruction, "
+            f"then COLMAP (pycolmap) with the true intrinsics; ATE of the camera centres after Sim(3) against the "
+            f"truth. {', '.join(links)}.</p>{picture}{_summary(shown)}")
+
+
 def _write_index(out: Path, results: dict, seconds: dict) -> Path:
     odometry = results["odometry"]
     odo_rows = [[name, s["frames"], s["keyframes"], s["ate_rmse_m"], s["ate_keyframes_rmse_m"]]
                 for name, s in odometry.items()]
     timing = {"steps_s": seconds, "odometry": {name: _timings(s) for name, s in odometry.items()},
-              "capture": _timings(results["capture"]), "reconstruction": _timings(results["reconstruction"])}
+              "capture": _timings(results["capture"]), "reconstruction": _timings(results["reconstruction"]),
+              "frames": _timings(results.get("frames", {}))}
     geo, orb = (odometry[n]["ate_rmse_m"] for n in SELECTORS)
     change = f"{100 * (geo - orb) / orb:+.1f} %" if geo is not None and orb else "-"
     segment = results["segment"]
@@ -251,7 +283,9 @@ def _write_index(out: Path, results: dict, seconds: dict) -> Path:
         f"{_link('reconstruction/reconstruction.json')}.</p>",
         _img("reconstruction/reconstruction.png"),
         _summary(results["reconstruction"]),
-        f"<h2>6. A small ablation</h2><p>{_link('ablation/results.csv')}, {_link('ablation/results.md')}</p>",
+        "<h2>6. Frames for reconstruction, judged by SfM</h2>",
+        _frames_section(results.get("frames", {})),
+        f"<h2>7. A small ablation</h2><p>{_link('ablation/results.csv')}, {_link('ablation/results.md')}</p>",
         f"<pre>{html.escape(ablation_text)}</pre>",
         "".join(_img(f"ablation/{p.name}", 440) for p in sorted((out / "ablation").glob("*.png"))),
         f"<h2>Timings</h2><p>Wall-clock times (per step, ms per frame, latencies) are kept out of this page: "

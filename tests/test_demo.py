@@ -33,7 +33,8 @@ def _fake_results(scale: float) -> dict:
     return {"odometry": odometry, "segment": {"start": 0, "end": 50, "keyshot": 20, "keyframes": [10, 20]},
             "policy": {"config_hash": "abc", "parameters": 1000}, "export": "policy.onnx",
             "capture": {"frames": 530, "events": 40, "latency_total_median_ms": 50.0 * scale},
-            "reconstruction": {"keyframes": 5, "points": 1000, "seconds": 12.0 * scale}}
+            "reconstruction": {"keyframes": 5, "points": 1000, "seconds": 12.0 * scale},
+            "frames": {"kept": 24, "sfm_registered": 24, "sfm_seconds": 30.0 * scale, "seconds": 40.0 * scale}}
 
 
 def test_the_index_holds_no_wall_clock_time(tmp_path):
@@ -51,3 +52,4 @@ def test_the_index_holds_no_wall_clock_time(tmp_path):
     assert timings[1]["odometry"]["geometric"]["front_end_ms_per_frame"] == 51.0
     assert timings[1]["capture"] == {"latency_total_median_ms": 85.0}
     assert timings[1]["reconstruction"] == {"seconds": 20.4}
+    assert timings[1]["frames"] == {"sfm_seconds": 51.0, "seconds": 68.0}

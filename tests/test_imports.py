@@ -10,7 +10,7 @@ import sys
 import keyshot_torch
 from conftest import PROJECT_ROOT
 
-HEAVY = ("matplotlib.pyplot", "onnxruntime", "open3d", "lightning", "evo", "scenedetect")
+HEAVY = ("matplotlib.pyplot", "onnxruntime", "open3d", "lightning", "evo", "scenedetect", "pycolmap")
 
 
 def test_importing_every_module_is_side_effect_free(tmp_path):

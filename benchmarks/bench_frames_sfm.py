@@ -9,7 +9,10 @@ against the truth on a synthetic world (``ate_m``, metres, Sim(3)); against the 
 
 Usage (from the project root, nice'd; ~10 min per input on 2 cores)::
 
-    python benchmarks/bench_frames_sfm.py --out bench_frames --input NAME=PATH[@fx,fy,cx,cy] ...
+    python benchmarks/bench_frames_sfm.py --out bench_frames --input NAME=PATH[@fx,fy,cx,cy][:FRAMES] ...
+
+(``@...``: known pinhole intrinsics; ``:FRAMES``: only the first FRAMES frames of the input; a synthetic world
+has its own intrinsics and truth, and needs no dense reference: ``--no-dense-for NAME``.)
 
 Writes ``OUT/results.csv`` and ``OUT/results.md`` (the table, with the command) and caches each input's analysis
 and images under ``OUT/cache/NAME`` (delete it to redo an input).
@@ -41,13 +44,13 @@ COLUMNS = ["input", "budget", "selector", "kept", "registered", "registered_any"
 SIGNAL_FIELDS = ("frames", "t_ns", "steps", "measured", "similarity", "sharpness", "segments", "revisits")
 
 
-def cached_signals(name: str, source, cache: Path) -> tuple[FrameSignals, int]:
+def cached_signals(name: str, source, cache: Path, limit: int | None) -> tuple[FrameSignals, int]:
     path = cache / "signals.npz"
     if path.is_file():
         data = np.load(path)
         fields = {k: data[k] for k in SIGNAL_FIELDS}
         return FrameSignals(**fields, size=tuple(int(v) for v in data["size"])), int(data["stride"])
-    signals, result = analyse(source, progress=False)
+    signals, result = analyse(source, progress=False, limit=limit)
     stride = int(result.parameters["analysis_stride"])
     cache.mkdir(parents=True, exist_ok=True)
     np.savez(path, **{k: getattr(signals, k) for k in SIGNAL_FIELDS}, size=np.array(signals.size),
@@ -86,10 +89,10 @@ def _text(value) -> str:
 
 
 def bench_input(name: str, path: Path, camera_text: str | None, fractions, config: SfmConfig, out: Path,
-                dense: bool) -> list[dict]:
+                dense: bool, limit: int | None = None) -> list[dict]:
     source = open_sequence(path)
     cache = out / "cache" / name
-    signals, stride = cached_signals(name, source, cache)
+    signals, stride = cached_signals(name, source, cache, limit)
     camera = source_camera(source, tuple(float(v) for v in camera_text.split(",")) if camera_text else None)
     truth = truth_camera_poses(source.root) if isinstance(source, EurocSequence) and source.groundtruth is not None \
         else None
@@ -126,7 +129,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--input", action="append", required=True, metavar="NAME=PATH[@fx,fy,cx,cy]")
     parser.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.2])
     parser.add_argument("--max-size", type=int, default=SfmConfig().max_image_size)
-    parser.add_argument("--no-dense", action="store_true", help="skip the dense reference (no ate_rel on videos)")
+    parser.add_argument("--no-dense-for", nargs="*", default=[], metavar="NAME",
+                        help="inputs without the dense reference (synthetic worlds: the truth is the reference)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     config = SfmConfig(max_image_size=args.max_size)
@@ -138,11 +142,13 @@ def main(argv: list[str]) -> int:
     rows += done
     for spec in args.input:
         name, _, rest = spec.partition("=")
+        rest, _, frames = rest.partition(":")
         path, _, camera = rest.partition("@")
         if name in finished:
             continue
         started = time.perf_counter()
-        new = bench_input(name, Path(path), camera or None, args.fractions, config, args.out, not args.no_dense)
+        new = bench_input(name, Path(path), camera or None, args.fractions, config, args.out,
+                          name not in args.no_dense_for, int(frames) if frames else None)
         with open(results, "a") as f:
             f.writelines(json.dumps(r) + "\n" for r in new)
         rows += new

@@ -88,10 +88,11 @@ class _SharpnessTap:
         return self.pipeline.finish()
 
 
-def analyse(source, config=None, progress: bool = True, reading: Reading | None = None
+def analyse(source, config=None, progress: bool = True, reading: Reading | None = None, limit: int | None = None
             ) -> tuple[FrameSignals, KeyShotResult]:
-    """Pass 1: the key-shot method over ``source`` (``config``: a KeyShotConfig) and the sharpness of every
-    analysed frame. Returns the signals on the analysed frames and the key-shot result (every frame given)."""
+    """Pass 1: the key-shot method over ``source`` (``config``: a KeyShotConfig; ``limit``: only its first frames)
+    and the sharpness of every analysed frame. Returns the signals on the analysed frames and the key-shot result
+    (every frame given)."""
     reading = reading if reading is not None else Reading()
     pipeline = pipeline_for(source, config)
     tap = _SharpnessTap(pipeline)
@@ -99,7 +100,7 @@ def analyse(source, config=None, progress: bool = True, reading: Reading | None 
     frames_in = readable_frames(source, pipeline.stride, pipeline.working_size, reading)
     with opencv_threads(1), closing(staged_frames(frames_in, None, pipeline.measure)) as pairs:
         run = drive((frame for _, frame in pairs), tap, each=lambda frame, events: None, progress=progress,
-                    desc="keyshot frames: analysis", total=total)
+                    desc="keyshot frames: analysis", total=total, limit=limit)
     if run.items == 0:
         raise InputError(f"{getattr(source, 'path', source)}: no readable frames")
     result = pipeline.result()

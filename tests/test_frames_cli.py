@@ -127,3 +127,15 @@ def test_sfm_on_images_that_cannot_connect_is_a_result_not_a_crash(tmp_path, cap
     assert result["images"] == 3 and result["registered"] == 0 and result["models"] == 0
     assert {"registered_any", "points3D", "reprojection_error_px", "track_length", "seconds"} <= set(result)
     assert json.loads((folder / "sfm.json").read_text())["registered"] == 0
+
+
+def test_a_single_frame_is_a_clear_result_with_nothing_registered(tmp_path, capsys):
+    pytest.importorskip("pycolmap", reason="pycolmap (the sfm extra) is not installed")
+    folder = tmp_path / "one"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), np.random.default_rng(1).integers(0, 256, (96, 128, 3), dtype=np.uint8))
+    code, out, err = run(capsys, "frames", folder, "--out", tmp_path / "run", "--sfm")
+    assert code == 0, err
+    figures = json.loads((tmp_path / "run" / "sfm.json").read_text())
+    assert figures["images"] == 1 and figures["registered"] == 0 and figures["models"] == 0
+    assert not (tmp_path / "run" / "transforms.json").exists()

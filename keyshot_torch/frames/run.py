@@ -127,7 +127,7 @@ def write_frames_run(input_path: str | Path, out_dir: str | Path, *, budget: int
         if run_sfm_too:
             started = time.perf_counter()
             judged = run_sfm(tmp / IMAGES_DIR, tmp / ".colmap", config.sfm, intrinsics, sparse_dir=tmp / SPARSE_DIR)
-            shutil.rmtree(tmp / ".colmap")
+            shutil.rmtree(tmp / ".colmap", ignore_errors=True)
             timing["sfm_s"] = time.perf_counter() - started
             figures = sfm_summary(judged, truth_of(source))
             (tmp / SFM_JSON).write_text(json.dumps(figures, indent=1) + "\n")

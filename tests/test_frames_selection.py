@@ -108,3 +108,10 @@ def test_bad_budgets_and_shapes_are_refused():
         select(s, "sharpest", None)
     with pytest.raises(ShapeError, match="sharpness"):
         FrameSignals(s.frames, s.t_ns, s.steps, s.measured, s.similarity, s.sharpness[:3], s.segments, s.revisits, SIZE)
+
+
+def test_a_budget_below_what_fast_turns_need_spreads_over_the_sequence():
+    # whip turns: every step moves a whole width, so no two frames overlap and every frame would be kept
+    kept = [k.position for k in select_keyshot(signals([0] + [600.0] * 99), budget=10)]
+    assert len(kept) == 10
+    assert max(np.diff([0] + kept + [99])) <= 20, kept  # evenly: 11; dropping the first ones: 90

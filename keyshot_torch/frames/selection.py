@@ -175,13 +175,22 @@ def _selection(signals: FrameSignals, chain: OverlapChain, threshold: float, con
 
 def _fit_count(chain: OverlapChain, kept: list[tuple[int, str]], budget: int, sharpness: np.ndarray
                ) -> list[tuple[int, str]]:
-    """Drop the kept frames whose neighbours overlap most, or add the sharpest frame in the longest gaps, until
-    there are ``budget``."""
+    """Drop kept frames, or add the sharpest frame in the longest gaps, until there are ``budget``.
+
+    The frame dropped is the one whose neighbours overlap most; among those within 0.02 of that (a fast turn
+    where no two frames overlap: all 0), the one whose neighbours are closest in time, so that the frames left
+    spread over the sequence instead of the first ones going.
+    """
     kept = sorted(kept)
     while len(kept) > budget:
         positions = [p for p, _ in kept]
-        gains = [chain.between(positions[i - 1], positions[i + 1]) for i in range(1, len(kept) - 1)]
-        kept.pop(1 + int(np.argmax(gains)) if gains else len(kept) - 1)
+        if len(kept) <= 2:
+            kept.pop()
+            continue
+        gains = np.array([chain.between(positions[i - 1], positions[i + 1]) for i in range(1, len(kept) - 1)])
+        spans = np.array([positions[i + 1] - positions[i - 1] for i in range(1, len(kept) - 1)])
+        close = np.flatnonzero(gains >= gains.max() - 0.02)
+        kept.pop(1 + int(close[np.argmin(spans[close])]))
     count = len(sharpness)
     while len(kept) < budget:
         positions = [-1] + [p for p, _ in kept] + [count]

@@ -35,12 +35,16 @@ from keyshot_torch.frames.analysis import analyse, image_name, write_images
 from keyshot_torch.frames.config import SelectionConfig, SfmConfig
 from keyshot_torch.frames.run import source_camera
 from keyshot_torch.frames.selection import FrameSignals, select
-from keyshot_torch.frames.sfm import run_sfm
+from keyshot_torch.frames.sfm import read_model, run_sfm
 from keyshot_torch.sources.euroc import EurocSequence
 from keyshot_torch.sources.open import open_sequence
 
 COLUMNS = ["input", "budget", "selector", "kept", "registered", "registered_any", "models", "points3D",
            "reprojection_error_px", "track_length", "ate_m", "ate_rel", "seconds"]
+VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
+DEFAULT_CLIPS = (("room", "ridgesfm_room_walk_first_14s.mp4@667.0068,667.6848,431.9735,239.3123"),
+                 ("cockatoo", "cockatoo_handheld.mp4"), ("bear", "cotracker_bear.mp4"), ("cat", "cotracker_cat.mp4"))
+"""The room walk's intrinsics are the phone's at 854x480 (SOURCES.md)."""
 SIGNAL_FIELDS = ("frames", "t_ns", "steps", "measured", "similarity", "sharpness", "segments", "revisits")
 
 
@@ -65,6 +69,10 @@ def judge(name, selector, budget_label, frames, source, stride, cache, camera, c
     if missing:
         write_images(source, missing, pool, stride, progress=False)
     folder = cache / "runs" / f"{selector}_{budget_label}"
+    reused = _reuse(folder, frames)
+    if reused is not None:
+        print("reused " + " ".join(f"{k}={_text(reused[0][k])}" for k in COLUMNS), flush=True)
+        return reused
     shutil.rmtree(folder, ignore_errors=True)
     (folder / "images").mkdir(parents=True)
     for f in frames:
@@ -82,6 +90,17 @@ def judge(name, selector, budget_label, frames, source, stride, cache, camera, c
     (folder / "sfm.json").write_text(json.dumps(row, indent=1) + "\n")
     print(" ".join(f"{k}={_text(row[k])}" for k in COLUMNS), flush=True)
     return row, result.T_world_cam
+
+
+def _reuse(folder: Path, frames: list[int]):
+    """The row and poses of an earlier run of exactly these frames (its images and sfm.json are there)."""
+    if not (folder / "sfm.json").is_file() or not (folder / "images").is_dir():
+        return None
+    if sorted(p.name for p in (folder / "images").iterdir()) != sorted(image_name(f, "jpg") for f in frames):
+        return None
+    row = json.loads((folder / "sfm.json").read_text())
+    poses = read_model(folder / "sparse" / "0").T_world_cam if (folder / "sparse" / "0").is_dir() else {}
+    return row, poses
 
 
 def _text(value) -> str:
@@ -125,13 +144,20 @@ def write_tables(rows: list[dict], out: Path, command: str) -> None:
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--input", action="append", required=True, metavar="NAME=PATH[@fx,fy,cx,cy]")
+    parser.add_argument("--out", type=Path, default=Path("bench_frames"))
+    parser.add_argument("--input", action="append", default=None, metavar="NAME=PATH[@fx,fy,cx,cy][:FRAMES]",
+                        help="default: the real clips of ../shared/data/video that exist (the room walk with its "
+                             "phone intrinsics)")
     parser.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.2])
     parser.add_argument("--max-size", type=int, default=SfmConfig().max_image_size)
     parser.add_argument("--no-dense-for", nargs="*", default=[], metavar="NAME",
                         help="inputs without the dense reference (synthetic worlds: the truth is the reference)")
     args = parser.parse_args(argv)
+    if args.input is None:
+        args.input = [f"{name}={VIDEO / file}" for name, file in DEFAULT_CLIPS if (VIDEO / file.split("@")[0]).is_file()]
+    if not args.input:
+        print(f"no inputs: {VIDEO} is missing; give --input NAME=PATH", file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     config = SfmConfig(max_image_size=args.max_size)
     command = "python benchmarks/bench_frames_sfm.py " + " ".join(argv)

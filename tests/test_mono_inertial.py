@@ -136,7 +136,7 @@ def test_run_with_a_static_start_initialises_late_then_tracks():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_the_inertial_refinement_brings_the_scale_within_two_percent(seed):
     """11 s (1 s hovering): the refinement 5 s after the inertial initialisation estimates the accelerometer
-    bias. Measured: scale error 1.4 % (seed 0) and 0.3 % (seed 1), Sim(3) ATE 9-11 mm, SE(3) 12-16 mm."""
+    bias. Measured (with ORB-SLAM3's inertial culling conditions): scale error 0.47 % (seed 0) and 0.37 % (seed 1)."""
     world = mono_world(seconds=11.0, seed=seed, static_s=1.0)
     result = _odometry(world).run(world.frames)
     assert len(result.initialisation["inertial"]["refinements"]) == 1

@@ -433,8 +433,10 @@ class MonoInertialOdometry:
     def _cull(self, current: int) -> None:
         cfg = self.config
         first = min(self._keyframe_cam)
+        old_gap_ns = int(cfg.cull_old_gap_s * 1e9) if self._vi is not None else None
         culled = cull_keyframes(self.map, current, {first, current}, cfg.cull_redundant_ratio, cfg.cull_min_observers,
-                                None, int(cfg.cull_inertial_gap_s * 1e9))
+                                None, int(cfg.cull_inertial_gap_s * 1e9), old_gap_ns, cfg.cull_recent_keyframes,
+                                cfg.cull_recent_keyframes)
         for item in culled:
             self.back_end.remove_keyframe(item.index)
             T_world_culled = self._keyframe_cam.pop(item.index)

@@ -24,7 +24,8 @@ from conftest import PROJECT_ROOT
 
 CONFIGS = sorted((PROJECT_ROOT / "configs").rglob("*.yaml"))
 DOCUMENTS_THE_DEFAULTS = PROJECT_ROOT / "configs" / "synth" / "handheld.yaml"
-KEPT = {("configs/synth/euroc_mh01.yaml", "euroc.groundtruth"): "the file is named after the trajectory it flies"}
+KEPT = {(f"configs/synth/{name}.yaml", "euroc.groundtruth"): "the file is named after the trajectory it flies"
+        for name in ("euroc_mh01", "mh01_easy", "mh01_euroc")}
 
 
 def _ablation_parts(path: Path) -> tuple[AblationFile, list[tuple[str, type, dict]]]:

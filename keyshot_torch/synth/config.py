@@ -54,6 +54,11 @@ class SceneConfig:
     texture_px: int = 256
     landmarks_per_m2: float = 40.0
     max_landmarks: int = 60000
+    # Share of every room surface's texture painted plain (smooth, low contrast): the low-texture walls.
+    plain_share: float = 0.0
+    # Image files (png, jpg, bmp) or folders of them; when given, room and box surfaces are cut from these
+    # photographs instead of the procedural textures (synth/photo_textures.py).
+    photo_textures: tuple[str, ...] = ()
 
     def __post_init__(self):
         _need(self, [("room_size_m", len(self.room_size_m) == 3 and min(self.room_size_m) > 0.5,
@@ -61,22 +66,46 @@ class SceneConfig:
                      ("n_items", self.n_items >= 0, "a count >= 0"), ("n_boxes", self.n_boxes >= 0, "a count >= 0"),
                      ("texture_px", self.texture_px >= 8, "a texture size >= 8 pixels"),
                      ("landmarks_per_m2", self.landmarks_per_m2 > 0, "a density > 0"),
-                     ("max_landmarks", self.max_landmarks >= 1, "a count >= 1")])
+                     ("max_landmarks", self.max_landmarks >= 1, "a count >= 1"),
+                     ("plain_share", 0.0 <= self.plain_share < 1.0, "a share in [0, 1)")])
 
 
 @dataclass(frozen=True)
 class RenderConfig:
-    """Image formation effects applied on top of the ray-cast."""
+    """Image formation effects applied on top of the ray-cast (image values in [0, 1]).
+
+    Noise: ``noise_std`` is the read noise, ``shot_noise`` the shot-noise variance per unit of signal (the
+    pixel's std is ``sqrt(noise_std**2 + shot_noise * value)``). Blur: ``motion_blur_samples`` sub-poses of
+    the true trajectory spread over ``exposure_time_s`` centred on the frame time (0 s: no blur). Exposure:
+    ``exposure_jitter`` a white log-gain per frame; ``gain_drift_std`` the stationary std of a smooth log-gain
+    (auto-exposure drift, an Ornstein-Uhlenbeck process of correlation time ``gain_drift_time_s``). Light:
+    ``lamp_spacing_m`` > 0 hangs lamps on a grid under the ceiling; the light falls off from ``1`` under a lamp
+    to ``ambient_light`` far from all, ``1 / (1 + (d / lamp_radius_m)^2)`` (0 m: even light).
+    """
 
     shading: bool = True
     noise_std: float = 0.01
+    shot_noise: float = 0.0
     motion_blur_samples: int = 1
+    exposure_time_s: float = 0.0
     exposure_jitter: float = 0.0
+    gain_drift_std: float = 0.0
+    gain_drift_time_s: float = 3.0
+    lamp_spacing_m: float = 0.0
+    lamp_radius_m: float = 2.0
+    ambient_light: float = 0.3
 
     def __post_init__(self):
         _need(self, [("noise_std", self.noise_std >= 0, "a standard deviation >= 0"),
+                     ("shot_noise", self.shot_noise >= 0, "a variance per unit signal >= 0"),
                      ("motion_blur_samples", self.motion_blur_samples >= 1, "a count >= 1"),
-                     ("exposure_jitter", self.exposure_jitter >= 0, "a value >= 0")])
+                     ("exposure_time_s", 0 <= self.exposure_time_s < 1.0, "an exposure time in [0, 1) s"),
+                     ("exposure_jitter", self.exposure_jitter >= 0, "a value >= 0"),
+                     ("gain_drift_std", self.gain_drift_std >= 0, "a standard deviation >= 0"),
+                     ("gain_drift_time_s", self.gain_drift_time_s > 0, "a correlation time > 0 s"),
+                     ("lamp_spacing_m", self.lamp_spacing_m >= 0, "a spacing >= 0 m (0: even light)"),
+                     ("lamp_radius_m", self.lamp_radius_m > 0, "a radius > 0 m"),
+                     ("ambient_light", 0 <= self.ambient_light <= 1, "a light level in [0, 1]")])
 
 
 @dataclass(frozen=True)
@@ -136,10 +165,16 @@ class ImuSynthConfig:
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """Everything ``keyshot synth`` needs; ``frames`` (if set) cuts the sequence to its first N frames."""
+    """Everything ``keyshot synth`` needs; ``frames`` (if set) cuts the sequence to its first N frames.
+
+    ``seed`` makes the world (scene, trajectory, landmarks) and, unless ``noise_seed`` is set, the sensor noise
+    (image noise, exposure gains, IMU noise and biases); with ``noise_seed`` the same world is recorded with
+    other noise.
+    """
 
     trajectory: Literal["handheld", "euroc"] = "handheld"
     seed: Seed = 0
+    noise_seed: Seed | None = None
     frames: int | None = None
     rig: RigConfig = field(default_factory=RigConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)

@@ -11,7 +11,8 @@ Output layout (``OUT``)::
     summary.json               what ``keyshot synth`` printed
 
 Everything is written under a temporary name and renamed at the end, so a failed run leaves nothing behind.
-The same config (seed included) gives the same bytes.
+The same config (seed included) gives the same bytes. A ``noise_seed`` records the same world (scene,
+trajectory, landmarks) with other sensor noise: image noise, exposure gains, IMU noise and biases.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from ..files import check_output, staged_directory
 from ..sources.euroc_writer import EurocWriter
 from ..types import Camera, Trajectory
 from .config import SynthConfig
+from .exposure import drifting_gains, shutter_times
 from .handheld import handheld_investigation
 from .imu import synthesize_imu
 from .render import Renderer, to_uint8, visible_landmarks
@@ -71,16 +73,27 @@ def synth_inputs(config: SynthConfig, config_path: str | Path | None = None) -> 
     inputs = [Path(config_path)] if config_path is not None else []
     if config.trajectory != "handheld":
         inputs.append(resolve_data_path(config.euroc.groundtruth, config_path))
+    inputs += [resolve_data_path(p, config_path) for p in config.scene.photo_textures]
     return inputs
+
+
+def photo_library(config: SynthConfig, config_path: str | Path | None = None):
+    """The photographs of ``config.scene.photo_textures`` (paths as :func:`resolve_data_path`), or None."""
+    if not config.scene.photo_textures:
+        return None
+    from .photo_textures import PhotoLibrary, photo_files
+
+    return PhotoLibrary(photo_files(config.scene.photo_textures, lambda p: resolve_data_path(p, config_path)))
 
 
 def build_world(config: SynthConfig, config_path: str | Path | None = None) -> World:
     """Scene, trajectory and labels of ``config``, deterministic in ``config.seed``."""
     rng_scene, rng_traj = (np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(2))
+    photos = photo_library(config, config_path)
     cam0, cam1 = build_rig(config.rig)
     fps = config.rig.fps
     if config.trajectory == "handheld":
-        scene = build_room_scene(config.scene, rng_scene)
+        scene = build_room_scene(config.scene, rng_scene, photos=photos)
         trajectory, labels = handheld_investigation(scene.items, scene.room_min_xyz, scene.room_max_xyz,
                                                     config.handheld, fps, rng_traj)
         n_frames = labels["frames"]
@@ -93,7 +106,8 @@ def build_world(config: SynthConfig, config_path: str | Path | None = None) -> W
         # integer arithmetic: float64 cannot hold EuRoC's 1.4e18 ns stamps exactly
         flight_t_ns = trajectory.start_ns + np.round(np.linspace(0.0, 1.0, 500) * span_ns).astype(np.int64)
         flight_xyz = trajectory.position(flight_t_ns)
-        scene = build_room_scene(config.scene, rng_scene, room_min, room_max, keep_clear_xyz=flight_xyz)
+        scene = build_room_scene(config.scene, rng_scene, room_min, room_max, keep_clear_xyz=flight_xyz,
+                                 photos=photos)
         n_frames = int((trajectory.end_ns - trajectory.start_ns) * fps // 1e9) + 1
         labels = {"frames": n_frames, "fps": fps,
                   "segments": [{"start": 0, "end": n_frames - 1, "kind": "flight", "item": None}],
@@ -122,17 +136,31 @@ def _item_in_view(quad_index: np.ndarray, quad_items: np.ndarray) -> int | None:
 def _render_cameras(world: World, writer: EurocWriter, landmarks, rng_noise, progress: bool):
     """Render every frame (both cameras), write the images, and collect observations and items in view."""
     config = world.config
-    renderer = Renderer(world.scene, world.cam0, config.render, color=config.rig.color)
+    render = config.render
+    renderer = Renderer(world.scene, world.cam0, render, color=config.rig.color)
     quad_items = np.array([-1 if q.item is None else q.item for q in world.scene.quads])
     T_world_body = world.trajectory.pose(world.frame_t_ns)
+    blurred = render.exposure_time_s > 0 and render.motion_blur_samples > 1
+    if blurred:  # (N, S, 4, 4): the true poses while the shutter is open
+        shutter = shutter_times(world.frame_t_ns, render.exposure_time_s, render.motion_blur_samples,
+                                world.trajectory.start_ns, world.trajectory.end_ns)
+        T_world_body = world.trajectory.pose(shutter.ravel()).reshape(shutter.shape + (4, 4))
+    gains = (drifting_gains(world.frame_t_ns, render.gain_drift_std, render.gain_drift_time_s, rng_noise)
+             if render.gain_drift_std > 0 else None)
     cameras = [("cam0", world.cam0)] + ([("cam1", world.cam1)] if world.cam1 is not None else [])
     observations, item_in_view = [], []
     bar = tqdm(total=len(world.frame_t_ns), desc="rendering", unit="frame", disable=not progress)
     for start in range(0, len(world.frame_t_ns), RENDER_BATCH):
         sl = slice(start, start + RENDER_BATCH)
+        exposure = None
+        if gains is not None:  # one auto-exposure for both cameras; the white jitter on top
+            exposure = gains[sl] * (np.exp(render.exposure_jitter * rng_noise.standard_normal(len(gains[sl])))
+                                    if render.exposure_jitter > 0 else 1.0)
         for name, camera in cameras:
             T_world_cam = T_world_body[sl] @ camera.T_body_cam
-            out = renderer.render(T_world_cam, rng=rng_noise)
+            out = renderer.render(T_world_cam, rng=rng_noise, exposure=exposure)
+            if blurred:  # depth and quad index belong to the middle sub-pose (the frame time for odd counts)
+                T_world_cam = T_world_cam[:, render.motion_blur_samples // 2]
             images = to_uint8(out.image)
             for k, t_ns in enumerate(world.frame_t_ns[sl]):
                 writer.add_image(name, int(t_ns), images[k])
@@ -200,6 +228,9 @@ def generate_world(config: SynthConfig, out_dir: str | Path, *, config_path: str
     world = build_world(config, config_path)
     rng_landmarks, rng_noise, rng_imu = (np.random.default_rng(s)
                                          for s in np.random.SeedSequence([config.seed, 1]).spawn(3))
+    if config.noise_seed is not None:  # the same world, recorded with other sensor noise
+        rng_noise, rng_imu = (np.random.default_rng(s)
+                              for s in np.random.SeedSequence([config.noise_seed, 2]).spawn(2))
     landmarks = sample_landmarks(world.scene, config.scene.landmarks_per_m2, config.scene.max_landmarks,
                                  rng_landmarks)
     with staged_directory(out_dir, inputs=inputs) as staging:

@@ -12,7 +12,8 @@ the nearest one (largest ``w``). A second pass gathers, per pixel, the winning q
 rows and samples a texture atlas with one bilinear ``grid_sample``.
 
 Image formation after the cast: optional per-quad Lambertian shading from a fixed directional light, the
-mean over motion-blur sub-poses, an exposure gain per frame, Gaussian noise (only when a Generator is
+falloff of the light of lamps under the ceiling (``lamp_spacing_m`` > 0: dark regions between them), the
+mean over motion-blur sub-poses, an exposure gain per frame, read and shot noise (only when a Generator is
 given), clipping to [0, 1].
 
 Torch threads are left as the caller set them (``torch.set_num_threads``); nothing global changes here.
@@ -99,9 +100,8 @@ class Renderer:
         if camera.width <= 0 or camera.height <= 0 or camera.fx <= 0 or camera.fy <= 0:
             raise InputError(f"Renderer: expected positive image size and focal lengths, got {camera.width}x"
                              f"{camera.height} pixels, fx {camera.fx}, fy {camera.fy}")
-        if config.motion_blur_samples < 1 or config.noise_std < 0 or config.exposure_jitter < 0:
-            raise InputError(f"RenderConfig: motion_blur_samples >= 1, noise_std and exposure_jitter >= 0 "
-                             f"expected, got {config}")
+        if not isinstance(config, RenderConfig):
+            raise InputError(f"Renderer: config must be a RenderConfig, got {type(config).__name__}")
         self.scene, self.camera, self.config, self.color = scene, camera, config, color
         quads = scene.quads
         self._origin = np.array([q.origin for q in quads])
@@ -120,6 +120,7 @@ class Renderer:
         shade = AMBIENT + (1.0 - AMBIENT) * self._normal @ LIGHT_DIR_WORLD if config.shading else np.ones(len(quads))
         self._shade_table = torch.tensor(np.concatenate([[0.0], shade]), dtype=torch.float32)
         self._normal_table = torch.tensor(np.concatenate([np.zeros((1, 3)), self._normal]), dtype=torch.float32)
+        self.lamps_xyz = lamp_positions(scene.room_min_xyz, scene.room_max_xyz, config.lamp_spacing_m)
 
     @staticmethod
     def _build_atlas(textures: np.ndarray, color: bool) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
@@ -168,6 +169,8 @@ class Renderer:
                 for k, pose in enumerate(frame):
                     inverse_depth, index, rows = self._rasterize(pose)
                     image = self._texture(inverse_depth, index, rows)
+                    if len(self.lamps_xyz):
+                        image.mul_(self._light(inverse_depth, pose))
                     total = image if total is None else total.add_(image)
                     if k == samples // 2:
                         inverse_depths.append(inverse_depth)
@@ -175,9 +178,14 @@ class Renderer:
                 images.append(total / samples if samples > 1 else total)
             image = torch.stack(images)
             image.mul_(torch.as_tensor(gains, dtype=torch.float32).view(-1, 1, 1, 1))
-            if rng is not None and self.config.noise_std > 0:
+            if rng is not None and (self.config.noise_std > 0 or self.config.shot_noise > 0):
                 generator = torch.Generator().manual_seed(int(rng.integers(2**63 - 1)))
-                image.add_(torch.randn(image.shape, generator=generator).mul_(self.config.noise_std))
+                noise = torch.randn(image.shape, generator=generator)
+                if self.config.shot_noise > 0:
+                    std = image.clamp(min=0.0).mul_(self.config.shot_noise).add_(self.config.noise_std ** 2).sqrt_()
+                    image.add_(noise.mul_(std))
+                else:
+                    image.add_(noise.mul_(self.config.noise_std))
             image.clamp_(0.0, 1.0)
             quad_index = torch.stack(indices)
             return RenderOutput(image=image, depth=torch.stack(inverse_depths).reciprocal_(),
@@ -210,6 +218,25 @@ class Renderer:
         if rng is not None and self.config.exposure_jitter > 0:
             return np.exp(self.config.exposure_jitter * rng.standard_normal(batch))
         return np.ones(batch)
+
+    def _light(self, inverse_depth: torch.Tensor, T_world_cam: np.ndarray) -> torch.Tensor:
+        """The lamps' light at every pixel's surface point of one frame, in ``[ambient_light, 1]``.
+
+        Shape: inverse_depth ``(H, W)`` -> ``(H, W)`` (misses get the ambient level).
+        """
+        cfg = self.config
+        cam = self.camera
+        depth = inverse_depth.clamp_min(1e-6).reciprocal()
+        R = torch.tensor(T_world_cam[:3, :3], dtype=torch.float32)
+        centre = torch.tensor(T_world_cam[:3, 3], dtype=torch.float32)
+        x = (self._u - cam.cx) / cam.fx * depth
+        y = (self._v - cam.cy) / cam.fy * depth
+        points_world = torch.stack([x, y, depth], dim=-1) @ R.T + centre
+        lamps = torch.tensor(self.lamps_xyz, dtype=torch.float32)
+        nearest_sq = torch.cdist(points_world.view(-1, 3), lamps).min(dim=1).values.square_().view(depth.shape)
+        falloff = nearest_sq.div_(cfg.lamp_radius_m ** 2).add_(1.0).reciprocal_()
+        light = falloff.mul_(1.0 - cfg.ambient_light).add_(cfg.ambient_light)
+        return light.masked_fill_(inverse_depth <= 0, cfg.ambient_light)
 
     # -----------------------------------------------------------------------------------------------------
     def _rasterize(self, T_world_cam: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
@@ -293,6 +320,24 @@ class Renderer:
         colour = F.grid_sample(self._atlas, grid[None], mode="bilinear", padding_mode="border",
                                align_corners=True)[0]
         return colour.mul_(self._shade_table.index_select(0, (index + 1).view(-1)).view(index.shape))
+
+
+def lamp_positions(room_min_xyz, room_max_xyz, spacing_m: float, below_ceiling_m: float = 0.3) -> np.ndarray:
+    """Lamps on a regular grid ``spacing_m`` apart, centred in the room, ``below_ceiling_m`` under its ceiling.
+
+    Shape: returns ``(L, 3)`` world frame (``(0, 3)`` when ``spacing_m`` is 0: even light).
+    """
+    if spacing_m <= 0:
+        return np.zeros((0, 3))
+    lo, hi = np.asarray(room_min_xyz, float), np.asarray(room_max_xyz, float)
+    axes = []
+    for k in range(2):
+        count = max(1, int(np.floor((hi[k] - lo[k]) / spacing_m)))
+        centre = 0.5 * (lo[k] + hi[k])
+        axes.append(centre + (np.arange(count) - (count - 1) / 2) * spacing_m)
+    gx, gy = np.meshgrid(*axes, indexing="ij")
+    z = max(lo[2] + 0.5 * (hi[2] - lo[2]), hi[2] - below_ceiling_m)
+    return np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)])
 
 
 def to_uint8(image: torch.Tensor) -> np.ndarray:

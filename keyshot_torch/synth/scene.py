@@ -22,6 +22,7 @@ from ..files import write_atomic, write_text_atomic
 from ..types import _check_array
 from . import textures as tex
 from .config import HandheldConfig, SceneConfig
+from .photo_textures import paint_plain
 
 KINDS = ("wall", "floor", "ceiling", "box", "item")
 ROOM_TEXEL_M = 0.008
@@ -351,7 +352,8 @@ def _tiles(edge: np.ndarray, texture_px: int) -> float:
 
 
 def build_room_scene(config: SceneConfig, rng: np.random.Generator, room_min_xyz=None, room_max_xyz=None, *,
-                     orbit_radius_m: float = HandheldConfig.orbit_radius_m, keep_clear_xyz: np.ndarray | None = None) -> Scene:
+                     orbit_radius_m: float = HandheldConfig.orbit_radius_m, keep_clear_xyz: np.ndarray | None = None,
+                     photos=None) -> Scene:
     """A closed room (4 walls, floor, ceiling) with ``config.n_boxes`` boxes and ``config.n_items`` items.
 
     The room is ``config.room_size_m`` centred at the origin in x, y with the floor at z = 0, unless both
@@ -359,6 +361,9 @@ def build_room_scene(config: SceneConfig, rng: np.random.Generator, room_min_xyz
     from the walls (clamped in small rooms); boxes stand near the walls, outside the items' orbit circles
     where possible. ``keep_clear_xyz`` ``(N, 3)`` are points (a trajectory) no object may block. Each quad
     gets its own texture; the faces of one item share its dominant hue and pattern. Deterministic in rng.
+    ``photos`` (a :class:`~keyshot_torch.synth.photo_textures.PhotoLibrary`): room and box surfaces are cut
+    from its photographs instead of the procedural textures. ``config.plain_share`` of every room surface's
+    texture is painted plain.
     """
     if (room_min_xyz is None) != (room_max_xyz is None):
         raise InputError("build_room_scene: give both room_min_xyz and room_max_xyz, or neither")
@@ -389,12 +394,14 @@ def build_room_scene(config: SceneConfig, rng: np.random.Generator, room_min_xyz
     for name, (origin, edge_u, edge_v) in box_faces(lo, hi).items():
         kind = room_kind.get(name, "wall")
         # Facing inward: walk edge_u backwards, so edge_v stays up on the walls.
-        add(origin + edge_u, -edge_u, edge_v, kind, tex.room_texture(rng, px, kind), tiled=True)
+        image = tex.room_texture(rng, px, kind) if photos is None else photos.crop(rng, px)
+        add(origin + edge_u, -edge_u, edge_v, kind, paint_plain(rng, image, config.plain_share), tiled=True)
     for box_lo, box_hi in boxes:
         hue = rng.uniform()
         for name, (origin, edge_u, edge_v) in box_faces(box_lo, box_hi).items():
             if name != "-z":
-                add(origin, edge_u, edge_v, "box", tex.box_texture(rng, px, hue + rng.uniform(-0.03, 0.03)))
+                add(origin, edge_u, edge_v, "box", tex.box_texture(rng, px, hue + rng.uniform(-0.03, 0.03))
+                    if photos is None else photos.crop(rng, px))
     first_hue, first_pattern = rng.uniform(), int(rng.integers(len(tex.ITEM_PATTERNS)))
     for item in items:
         hue = first_hue + item.id / max(1, len(items))

@@ -84,18 +84,18 @@ class CellTask:
     run_dir: str
 
 
-def _resolved_synth(cell: Cell, frames: int | None) -> dict:
+def _resolved_synth(cell: Cell, frames: int | None, world_seed: int | None = None) -> dict:
     """The SynthConfig of a synthetic cell's world, every default filled in, as plain values."""
     from ..synth.config import SynthConfig
 
-    synth = synth_config_dict(cell.sequence, cell.seed, frames)
+    synth = synth_config_dict(cell.sequence, cell.seed, frames, world_seed)
     return to_dict(from_dict(SynthConfig, synth, where=f"{cell.name}: synth ({cell.sequence.path})"))
 
 
-def world_folder(out_dir: Path, cell: Cell, frames: int | None) -> Path:
+def world_folder(out_dir: Path, cell: Cell, frames: int | None, world_seed: int | None = None) -> Path:
     """Where the world of a synthetic cell's sequence and seed lives in the cache (named by a hash of the
     resolved SynthConfig, so a changed default generates the world again)."""
-    digest = _digest(_resolved_synth(cell, frames))
+    digest = _digest(_resolved_synth(cell, frames, world_seed))
     return out_dir / CACHE_DIR / f"{cell.sequence.name}__seed{cell.seed}__{digest}"
 
 
@@ -131,8 +131,11 @@ def _slam_cell(task: CellTask) -> dict:
     metrics.update(selector=task.selector, selector_params=params, mode=task.mode, sequence=task.sequence_path)
     write_odometry(result, metrics, None, task.run_dir)
     ms = result.ms_per_frame()
-    ate, ate_kf = metrics["ate"] or {}, metrics["ate_keyframes"] or {}
+    ate, ate_kf, ate_sim3 = metrics["ate"] or {}, metrics["ate_keyframes"] or {}, metrics["ate_sim3"] or {}
+    map_stats = metrics.get("map") or {}
     return {"frames": result.frames, "keyframes": len(result.keyframes), "wall_s": wall_s,
+            "keyframes_inserted": map_stats.get("keyframes_inserted"),
+            "keyframes_alive": map_stats.get("keyframes_alive"), "ate_sim3_rmse_m": ate_sim3.get("rmse"),
             "tracking_failures": len(result.failures), "ate_rmse_m": ate.get("rmse"), "ate_mean_m": ate.get("mean"),
             "ate_median_m": ate.get("median"), "ate_max_m": ate.get("max"), "ate_keyframes_rmse_m": ate_kf.get("rmse"),
             **{f"{stage}_ms_per_frame": ms.get(stage) for stage in ("front_end", "selector")},
@@ -189,7 +192,8 @@ def resolved_settings(config: AblationConfig, cell: Cell) -> dict:
     :class:`~keyshot_torch.odometry.OdometryConfig`; keyshot: the :class:`KeyShotConfig` (``fps`` as set; None
     takes the sequence's rate); a synthetic sequence adds its :class:`~keyshot_torch.synth.config.SynthConfig`.
     """
-    settings = {"synth": _resolved_synth(cell, config.frames)} if cell.sequence.synthetic else {}
+    settings = ({"synth": _resolved_synth(cell, config.frames, config.world_seed)} if cell.sequence.synthetic
+                else {})
     if config.kind == "keyshot":
         from ..keyshot.config import KeyShotConfig
 
@@ -211,8 +215,13 @@ def _identity(config: AblationConfig, cell: Cell) -> dict:
     definition = {"kind": config.kind, "selector": cell.variant.selector, "sequence": str(cell.sequence.path),
                   "seed": cell.seed, "mode": cell.mode, "frames": config.frames, "tolerance": config.tolerance,
                   "settings": resolved_settings(config, cell)}
-    return {"cell": cell.name, "kind": config.kind, "variant": cell.variant.name, "selector": cell.variant.selector,
-            "sequence": cell.sequence.name, "seed": cell.seed, "mode": cell.mode, "definition": _digest(definition)}
+    identity = {"cell": cell.name, "kind": config.kind, "variant": cell.variant.name,
+                "selector": cell.variant.selector, "sequence": cell.sequence.name, "seed": cell.seed, "mode": cell.mode,
+                "definition": _digest(definition)}
+    if cell.variant.sweep is not None:
+        identity.update(sweep=cell.variant.sweep, sweep_param=cell.variant.sweep_param,
+                        sweep_value=cell.variant.sweep_value)
+    return identity
 
 
 def _finished_row(path: Path, identity: dict) -> dict | None:
@@ -249,11 +258,11 @@ def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = DEF
     for i in todo:
         cell = cells[i]
         if cell.sequence.synthetic:
-            folder = world_folder(out_dir, cell, config.frames)
+            folder = world_folder(out_dir, cell, config.frames, config.world_seed)
             sequence_paths[i] = str(folder)
             if not (folder / "summary.json").is_file():
-                worlds.setdefault(str(folder), WorldTask(synth_config_dict(cell.sequence, cell.seed, config.frames),
-                                                         str(cell.sequence.path), str(folder)))
+                synth = synth_config_dict(cell.sequence, cell.seed, config.frames, config.world_seed)
+                worlds.setdefault(str(folder), WorldTask(synth, str(cell.sequence.path), str(folder)))
     world_tasks = list(worlds.values())
     world_errors: dict[str, str] = {}
     parallel = [0]  # the worker counts the backend reports

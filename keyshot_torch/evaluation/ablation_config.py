@@ -4,7 +4,10 @@ Layout of the file (unknown keys are rejected by name)::
 
     kind: slam                 # "slam": odometry scored by ATE; "keyshot": the key-shot method scored on labels
     seeds: [0, 1]              # default [0]
-    modes: [stereo, stereo-inertial]   # slam only; default [stereo]
+    world_seed: 0              # optional: every synthetic world is built from this seed (scene, trajectory,
+                               # landmarks) and a cell's seed only redraws the sensor noise (SynthConfig.noise_seed)
+                               # and seeds the odometry: N runs of one world, as a paper's protocol
+    modes: [stereo, stereo-inertial]   # slam only; default [stereo]; names of the odometry's modes (MODES)
     frames: 400                # optional: only the first frames of every sequence (worlds are generated cut)
     sequences:
       - configs/synth/euroc_mh01.yaml            # a synthetic world config, generated per seed on demand
@@ -16,6 +19,12 @@ Layout of the file (unknown keys are rejected by name)::
       - name: geometric-no-balance
         selector: geometric
         params: {balance: false}
+    sweeps:                    # slam: one variant per value of one parameter, named NAME-VALUE (budget curves)
+      - name: orbslam3-ref
+        selector: orbslam3
+        param: ref_ratio
+        values: [0.6, 0.75, 0.9]
+        params: {}             # the sweep's other parameters
     variants:                  # keyshot: overrides of KeyShotConfig fields
       - name: affine
         params: {appearance: {motion_model: affine}}
@@ -42,7 +51,7 @@ from typing import Literal, get_args
 
 from ..config import Seed, from_dict, load_yaml, project_path
 from ..errors import InputError
-from ..odometry.config import MODES, Mode, OdometryConfig
+from ..odometry.config import MODES, OdometryConfig
 from .selection import BOUNDARY_TOLERANCE
 
 Kind = Literal["slam", "keyshot"]
@@ -70,6 +79,17 @@ class VariantEntry:
 
 
 @dataclass(frozen=True)
+class SweepEntry:
+    """One entry of ``sweeps:``: a variant per value of ``param`` of ``selector`` (slam only)."""
+
+    name: str
+    selector: str
+    param: str
+    values: tuple = ()
+    params: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class AblationFile:
     """The YAML file (module docstring) with its defaults; :class:`AblationConfig` is it resolved and checked."""
 
@@ -77,8 +97,10 @@ class AblationFile:
     sequences: tuple[SequenceEntry, ...]
     selectors: tuple[VariantEntry, ...] = ()
     variants: tuple[VariantEntry, ...] = ()
+    sweeps: tuple[SweepEntry, ...] = ()
     seeds: tuple[Seed, ...] = (0,)
-    modes: tuple[Mode, ...] = ("stereo",)
+    world_seed: Seed | None = None
+    modes: tuple[str, ...] = ("stereo",)
     frames: int | None = None
     odometry: dict = field(default_factory=dict)
     baseline: str | None = None
@@ -108,11 +130,15 @@ class SequenceSpec:
 @dataclass(frozen=True)
 class VariantSpec:
     """One row of the results: a selector (slam) with parameter overrides, or KeyShotConfig overrides (keyshot,
-    ``selector`` is ``"keyshot"``)."""
+    ``selector`` is ``"keyshot"``). A variant of a sweep names it (``sweep``) and its value of the swept
+    parameter (``sweep_param``, ``sweep_value``)."""
 
     name: str
     selector: str
     params: dict = field(default_factory=dict)
+    sweep: str | None = None
+    sweep_param: str | None = None
+    sweep_value: float | None = None
 
 
 @dataclass(frozen=True)
@@ -130,6 +156,7 @@ class AblationConfig:
     baseline: str | None
     tolerance: int
     source: Path | None = None
+    world_seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -186,10 +213,14 @@ def _name(value, where: str) -> str:
     return value
 
 
-def synth_config_dict(spec: SequenceSpec, seed: int, frames: int | None) -> dict:
-    """The SynthConfig mapping of a synthetic sequence for one seed (and frame limit)."""
+def synth_config_dict(spec: SequenceSpec, seed: int, frames: int | None, world_seed: int | None = None) -> dict:
+    """The SynthConfig mapping of a synthetic sequence for one seed (and frame limit); with ``world_seed`` the
+    world comes from that seed and ``seed`` is the noise seed."""
     data = deep_merge(load_yaml(spec.path), spec.synth)
-    data["seed"] = seed
+    if world_seed is None:
+        data["seed"] = seed
+    else:
+        data["seed"], data["noise_seed"] = world_seed, seed
     if frames is not None:
         data["frames"] = min(frames, data["frames"]) if data.get("frames") else frames
     return data
@@ -204,8 +235,9 @@ def _check_synthetic(spec: SequenceSpec, kind: str, modes: tuple[str, ...], wher
         resolve_data_path(config.euroc.groundtruth, spec.path)
     if kind == "slam" and not config.rig.stereo:
         raise InputError(f"{where} ({spec.path}): a slam grid needs a stereo rig (rig.stereo: true)")
-    if kind == "slam" and "stereo-inertial" in modes and not config.imu.enabled:
-        raise InputError(f"{where} ({spec.path}): mode stereo-inertial needs the IMU (imu.enabled: true)")
+    inertial = [mode for mode in modes if mode.endswith("-inertial")]
+    if kind == "slam" and inertial and not config.imu.enabled:
+        raise InputError(f"{where} ({spec.path}): mode {inertial[0]} needs the IMU (imu.enabled: true)")
 
 
 def _sequence(entry: SequenceEntry, index: int, kind: str, modes: tuple[str, ...], config_path: Path | None
@@ -255,6 +287,25 @@ def _variant(entry: VariantEntry, index: int, kind: str, modes: tuple[str, ...],
     return VariantSpec(name, selector, params)
 
 
+def _sweep_variants(entry: SweepEntry, index: int, modes: tuple[str, ...], config_path: Path | None
+                    ) -> list[VariantSpec]:
+    """The variants of one sweep, each built and checked as a ``selectors:`` entry."""
+    where = f"{config_path or 'ablation config'}: sweeps[{index}]"
+    _name(entry.name, f"{where}.name")
+    if not entry.values:
+        raise InputError(f"{where} ({entry.name}).values: expected a non-empty list of numbers")
+    if not isinstance(entry.params, dict) or entry.param in entry.params:
+        raise InputError(f"{where} ({entry.name}).params: expected a mapping without the swept {entry.param!r}")
+    variants = []
+    for value in entry.values:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(f"{where} ({entry.name}).values: expected numbers, got {value!r}")
+        spec = _variant(VariantEntry(f"{entry.name}-{value:g}", entry.selector, {**entry.params, entry.param: value}),
+                        index, "slam", modes, config_path, "sweeps")
+        variants.append(VariantSpec(spec.name, spec.selector, spec.params, entry.name, entry.param, float(value)))
+    return variants
+
+
 def _unique(items, what: str, where: str):
     names = [item.name for item in items]
     repeated = sorted({n for n in names if names.count(n) > 1})
@@ -292,6 +343,8 @@ def ablation_config_from_dict(data: dict, config_path: str | Path | None = None)
         raise InputError(f"{where}: sequences: expected a non-empty list")
     f = read_ablation_file(data, where)
     kind = f.kind
+    if kind == "keyshot" and (f.sweeps or f.world_seed is not None):
+        raise InputError(f"{where}: 'sweeps' and 'world_seed' apply to slam grids only")
     list_key, other_key = ("selectors", "variants") if kind == "slam" else ("variants", "selectors")
     if getattr(f, other_key):
         raise InputError(f"{where}: a {kind} grid lists its variants under {list_key!r}, not {other_key!r}")
@@ -302,6 +355,10 @@ def ablation_config_from_dict(data: dict, config_path: str | Path | None = None)
     modes = f.modes or AblationFile.modes
     if len(set(modes)) != len(modes):
         raise InputError(f"{where}: modes: expected distinct values of {', '.join(MODES)}, got {list(modes)}")
+    unknown = [mode for mode in modes if mode not in MODES]
+    if kind == "slam" and unknown:
+        raise InputError(f"{where}: modes: {unknown[0]!r} is not a mode of this odometry (expected one of "
+                         f"{', '.join(MODES)})")
     if not f.seeds:
         raise InputError(f"{where}: seeds: expected a non-empty list of integers, got []")
     if len(set(f.seeds)) != len(f.seeds):
@@ -317,9 +374,10 @@ def ablation_config_from_dict(data: dict, config_path: str | Path | None = None)
     sequences = _unique([_sequence(e, i, kind, modes, config_path) for i, e in enumerate(f.sequences)], "sequence",
                         where)
     entries = getattr(f, list_key)
-    if not entries:
+    if not entries and not f.sweeps:
         raise InputError(f"{where}: {list_key}: expected a non-empty list")
-    variants = _unique([_variant(e, i, kind, modes, config_path, list_key) for i, e in enumerate(entries)],
+    swept = [v for i, e in enumerate(f.sweeps) for v in _sweep_variants(e, i, modes, config_path)]
+    variants = _unique([_variant(e, i, kind, modes, config_path, list_key) for i, e in enumerate(entries)] + swept,
                        "variant", where)
     baseline = f.baseline
     if baseline is not None and baseline not in [v.name for v in variants]:
@@ -329,7 +387,7 @@ def ablation_config_from_dict(data: dict, config_path: str | Path | None = None)
         baseline = next((v.name for v in variants if v.selector == "orbslam3"), None)
     return AblationConfig(kind, sequences, variants, f.seeds, modes if kind == "slam" else (), f.frames,
                           dict(f.odometry), baseline, f.tolerance,
-                          config_path.resolve() if config_path is not None else None)
+                          config_path.resolve() if config_path is not None else None, f.world_seed)
 
 
 def load_ablation_config(path: str | Path) -> AblationConfig:

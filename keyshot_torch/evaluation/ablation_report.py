@@ -33,8 +33,9 @@ from .selection import BOUNDARY_RULES
 
 COMMON_COLUMNS = ("cell", "kind", "variant", "selector", "sequence", "seed", "mode", "status", "message",
                   "frames", "keyframes")
-SLAM_COLUMNS = COMMON_COLUMNS + ("tracking_failures", "ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m",
-                                 "ate_keyframes_rmse_m", "sequence_path", "run_dir")
+SLAM_COLUMNS = COMMON_COLUMNS + ("keyframes_inserted", "keyframes_alive", "tracking_failures", "ate_rmse_m",
+                                 "ate_mean_m", "ate_median_m", "ate_max_m", "ate_sim3_rmse_m", "ate_keyframes_rmse_m",
+                                 "sweep", "sweep_param", "sweep_value", "sequence_path", "run_dir")
 SCORES = {"precision": "P", "recall": "R", "f1": "F1"}  # a boundary rule's columns and their table labels
 KEYSHOT_COLUMNS = (COMMON_COLUMNS + ("segments",)
                    + tuple(f"{rule}_{score}" for rule in BOUNDARY_RULES for score in SCORES)

@@ -58,7 +58,8 @@ class GeometricConfig:
     IND zones: ``ind`` switches the visual criterion; ``zone_width_deg``, ``zone_count`` (beyond is
     ``zone_width_deg * zone_count`` and more); ``azimuth_quadrants`` splits each ring into four.
     Threshold (:func:`change_threshold`): ``adaptive_threshold`` (off: ``fixed_ratio * Z_t``), ``change_ratio``,
-    ``loss_exponent``, ``ease``, floor ``max(floor_abs, floor_ratio * M_t)``; ``coverage_ratio`` (0 disables).
+    ``loss_exponent``, ``ease``, floor ``max(floor_abs, floor_ratio * M_t)``; ``coverage_ratio`` (0 disables);
+    ``threshold_scale`` multiplies ``T_t`` above its floor (1: the paper's; budget sweeps vary it).
     Balance: ``balance``, ``balance_window`` (frames a passing frame waits for a better-centred rival; the latency),
     ``collapse_ratio`` (the window closes early when ``M_t`` drops below this share of the first candidate's).
     IMU (:class:`ImuTrigger`): ``imu``, then the fields of :class:`ImuTriggerConfig` prefixed ``imu_``
@@ -74,6 +75,7 @@ class GeometricConfig:
     loss_exponent: float = 0.5
     ease: float = 0.5
     fixed_ratio: float = 0.6
+    threshold_scale: float = 1.0
     floor_abs: int = 5
     floor_ratio: float = 0.05
     coverage_ratio: float = 0.3
@@ -91,6 +93,7 @@ class GeometricConfig:
         checks = [("zone_width_deg", self.zone_width_deg > 0), ("zone_count", self.zone_count >= 1),
                   ("change_ratio", 0 <= self.change_ratio < 1), ("loss_exponent", self.loss_exponent >= 0),
                   ("ease", 0 <= self.ease < 1), ("fixed_ratio", 0 <= self.fixed_ratio < 1),
+                  ("threshold_scale", self.threshold_scale > 0),
                   ("floor_abs", self.floor_abs >= 1), ("floor_ratio", 0 <= self.floor_ratio < 1),
                   ("coverage_ratio", 0 <= self.coverage_ratio < 1), ("balance_window", self.balance_window >= 0),
                   ("collapse_ratio", 0 <= self.collapse_ratio <= 1),
@@ -140,12 +143,12 @@ def change_threshold(matched: int, changed: int, zoned: int, reference: tuple[in
     if matched == 0:
         return floor
     if not config.adaptive_threshold:
-        return max(floor, config.fixed_ratio * zoned)
+        return max(floor, config.threshold_scale * config.fixed_ratio * zoned)
     ref_matched, ref_changed = reference if reference is not None else (matched, 0)
     t0 = (ref_changed / ref_matched if ref_matched else 0.0) * matched
     stricter = max(1.0, ref_matched / matched) ** config.loss_exponent
     easier = 1.0 - config.ease * (changed / zoned if zoned else 0.0)
-    return max(floor, (t0 + config.change_ratio * zoned) * stricter * easier)
+    return max(floor, config.threshold_scale * (t0 + config.change_ratio * zoned) * stricter * easier)
 
 
 class ImuTrigger:

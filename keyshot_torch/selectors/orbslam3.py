@@ -56,7 +56,9 @@ Sensor = Literal["monocular", "stereo", "imu_monocular", "imu_stereo"]
 @dataclass(frozen=True)
 class OrbSlam3Config:
     """Settings of :class:`OrbSlam3Selector`; ``fps`` sets ``mMaxFrames``, ``close_depth_baselines`` the close
-    depth (35 baselines), ``inertial_interval_s`` the inertial time rule."""
+    depth (35 baselines), ``inertial_interval_s`` the inertial time rule. For budget sweeps: ``ref_ratio`` replaces
+    ``thRefRatio`` (null: ORB-SLAM3's rule of the module docstring) and ``max_frames`` ``mMaxFrames`` (null:
+    ``int(fps)``)."""
 
     sensor: Sensor = "stereo"
     fps: float = 20.0
@@ -64,12 +66,18 @@ class OrbSlam3Config:
     close_depth_baselines: float = 35.0
     mapping_frames_per_keyframe: int = 0
     inertial_interval_s: float = 0.5
+    ref_ratio: float | None = None
+    max_frames: int | None = None
 
     def __post_init__(self):
         if not (self.fps >= 1 and self.min_frames >= 0 and self.close_depth_baselines > 0
                 and self.mapping_frames_per_keyframe >= 0 and self.inertial_interval_s > 0):
             raise InputError("OrbSlam3Config: expected fps >= 1, min_frames >= 0, close_depth_baselines > 0, "
                              "mapping_frames_per_keyframe >= 0 and inertial_interval_s > 0")
+        if self.ref_ratio is not None and not 0 < self.ref_ratio <= 1:
+            raise InputError(f"OrbSlam3Config.ref_ratio: expected a ratio in (0, 1] or null, got {self.ref_ratio}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise InputError(f"OrbSlam3Config.max_frames: expected a frame count >= 1 or null, got {self.max_frames}")
 
 
 class OrbSlam3Selector(Selector):
@@ -84,7 +92,7 @@ class OrbSlam3Selector(Selector):
         self.config = config or OrbSlam3Config()
         self._stereo = self.config.sensor in ("stereo", "imu_stereo")
         self._inertial = self.config.sensor.startswith("imu_")
-        self._max_frames = int(self.config.fps)
+        self._max_frames = int(self.config.fps) if self.config.max_frames is None else self.config.max_frames
         self.reset()
 
     def reset(self) -> None:
@@ -132,6 +140,8 @@ class OrbSlam3Selector(Selector):
             ratio = 0.9
         elif cfg.sensor == "imu_monocular":
             ratio = 0.75 if inliers > 350 else 0.9
+        if cfg.ref_ratio is not None and n_kfs >= 2:
+            ratio = cfg.ref_ratio
         since = self._frame_counter - self._last_kf_frame
         c1a = since >= self._max_frames
         c1b = since >= cfg.min_frames and idle

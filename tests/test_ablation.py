@@ -21,6 +21,7 @@ from keyshot_torch.commands.ablate import ablate_command
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation import ablation
 from keyshot_torch.evaluation.ablation_backends import Done, Failed, guarded, run_tasks
+from keyshot_torch.odometry.config import MODES
 from keyshot_torch.evaluation.ablation_config import (
     ablation_config_from_dict,
     expand_cells,
@@ -70,15 +71,25 @@ def test_grid_expands_to_every_cell_with_unique_names():
     assert {c.variant.selector for c in cells} == {"geometric", "interval", "orbslam3"}
 
 
+AWAITED_MODES = {"mono-inertial"}  # odometry modes shipped configs name before the odometry has them (issue 15)
+
+
 def test_every_shipped_config_loads():
     shared_path("euroc_gt", "MH_01_easy.txt")
     counts = {}
     for path in sorted((PROJECT_ROOT / "configs" / "ablation").glob("*.yaml")):
-        policies = [s["params"]["policy"] for s in yaml.safe_load(path.read_text()).get("selectors", [])
-                    if "policy" in s.get("params", {})]
+        data = yaml.safe_load(path.read_text())
+        policies = [s["params"]["policy"] for s in data.get("selectors", []) if "policy" in s.get("params", {})]
         if any(not (PROJECT_ROOT / policy).exists() for policy in policies):
             continue  # a trained policy is needed (the config is rejected without it)
+        awaited = [m for m in data.get("modes", []) if m not in MODES]
+        if awaited:  # refused by name until the odometry has the mode
+            assert set(awaited) <= AWAITED_MODES
+            with pytest.raises(InputError, match=f"{awaited[0]!r} is not a mode of this odometry"):
+                load_ablation_config(path)
+            continue
         counts[path.stem] = len(expand_cells(load_ablation_config(path)))
+    assert counts["seed001_short"] == 6 * 2 * 3
     assert counts["demo_small"] == 2
     assert counts["euroc_selectors"] == 5 * 2 * 2 * 2
     assert counts["keyshot_parts"] == 9 * 3

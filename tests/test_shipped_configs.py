@@ -15,7 +15,7 @@ from keyshot_torch.config import from_dict, load_config, load_yaml, project_path
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation.ablation_config import AblationFile, deep_merge, read_ablation_file
 from keyshot_torch.keyshot.config import KeyShotConfig
-from keyshot_torch.odometry.config import OdometryConfig
+from keyshot_torch.odometry.config import MODES, OdometryConfig
 from keyshot_torch.selectors import SELECTORS, sensor_params
 from keyshot_torch.synth.config import SynthConfig
 from training.config import TrainConfig
@@ -41,8 +41,9 @@ def _ablation_parts(path: Path) -> tuple[AblationFile, list[tuple[str, type, dic
     for i, variant in enumerate(grid.selectors):
         parts.append((f"{where}: selectors[{i}]", SELECTORS[variant.selector or variant.name][1], variant.params))
     parts += [(f"{where}: variants[{i}]", KeyShotConfig, v.params) for i, v in enumerate(grid.variants)]
-    if grid.kind == "slam":
-        parts += [(f"{where}: odometry", OdometryConfig, {**grid.odometry, "mode": mode}) for mode in grid.modes]
+    if grid.kind == "slam":  # a mode the odometry does not have yet is refused by name (tests/test_ablation.py)
+        parts += [(f"{where}: odometry", OdometryConfig, {**grid.odometry, "mode": mode}) for mode in grid.modes
+                  if mode in MODES]
     return grid, parts
 
 

@@ -14,7 +14,10 @@ Run folder ``DIR``:
 * ``results.csv``, ``results.md`` and the plots (:mod:`.ablation_report`), rewritten at the end of every run;
   a sequence inside ``DIR`` (the cache) is named relative to it, so two identical runs give the same bytes;
 * ``timing.csv``, ``timing.md``: the cells' wall-clock times, kept out of the results (the rows of ``cells/``
-  and the ``timing.json`` of each ``runs/<cell>/`` hold them too).
+  and the ``timing.json`` of each ``runs/<cell>/`` hold them too);
+* slam grids: ``protocol.md`` (:mod:`.protocol`: the geometric method against the baseline per sequence and
+  mode over the seeds, the paper's figures beside, with the times) and ``ate_cdf_<mode>.png``; with ``sweeps``,
+  ``budget.md`` and ``budget_curves.png`` (:mod:`.budget_curves`: ATE at matched key-frame counts).
 
 Per cell, slam: :func:`~keyshot_torch.evaluation.odometry_run.run_odometry` and
 :func:`~keyshot_torch.evaluation.odometry_run.odometry_metrics` over the first ``frames`` frames, with the cell's seed
@@ -50,6 +53,7 @@ RESULTS_CSV = "results.csv"
 RESULTS_MD = "results.md"
 TIMING_CSV = "timing.csv"
 TIMING_MD = "timing.md"
+PROTOCOL_METHOD = "geometric"  # the variant protocol.md compares with the baseline
 
 
 def _digest(data) -> str:
@@ -337,9 +341,38 @@ def write_results(config: AblationConfig, rows: list[dict], out_dir: Path) -> li
         timing = keyshot_timing_markdown(rows, title)
     write_text_atomic(out_dir / TIMING_MD, timing)
     plots = write_plots(rows, config.kind, out_dir)
+    if config.kind == "slam":
+        plots += _protocol_outputs(config, rows, out_dir)
     if plots:
         text += "\n## Plots\n\n" + "\n".join(f"![{name}]({name})" for name in plots) + "\n"
     write_text_atomic(out_dir / RESULTS_MD, text)
+    return plots
+
+
+def _protocol_outputs(config: AblationConfig, rows: list[dict], out_dir: Path) -> list[str]:
+    """``protocol.md`` with the CDF plots and, for a grid with sweeps, ``budget.md`` with the curves; returns the
+    plot file names."""
+    from .budget_curves import budget_markdown, plot_budget_curves
+    from .protocol import plot_ate_cdf, protocol_markdown, protocol_table
+
+    names = [v.name for v in config.variants]
+    plots = []
+    if config.baseline and PROTOCOL_METHOD in names and PROTOCOL_METHOD != config.baseline:
+        table = protocol_table(rows, config.baseline, PROTOCOL_METHOD)
+        text = f"# Protocol: {PROTOCOL_METHOD} against {config.baseline}\n\n" + protocol_markdown(
+            table, config.baseline, PROTOCOL_METHOD)
+        written = plot_ate_cdf(rows, [config.baseline, PROTOCOL_METHOD], out_dir / "ate_cdf.png")
+        plots += [p.name for p in written]
+        text += "".join(f"\n![{p.name}]({p.name})\n" for p in written)
+        write_text_atomic(out_dir / "protocol.md", text)
+    if any(v.sweep for v in config.variants):
+        text = budget_markdown(rows, config.variants)
+        if text:
+            figure = plot_budget_curves(rows, config.variants, out_dir / "budget_curves.png")
+            if figure is not None:
+                plots.append(figure.name)
+                text += f"\n![{figure.name}]({figure.name})\n"
+            write_text_atomic(out_dir / "budget.md", text)
     return plots
 
 

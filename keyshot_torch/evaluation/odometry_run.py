@@ -47,7 +47,7 @@ from .plots import plot_trajectories
 def selector_params_for_mode(selector_name: str, params: dict | None, mode: str) -> dict:
     """``params`` with the mode-dependent defaults of the module docstring filled in (never overriding): a stereo
     rig, with an IMU in stereo-inertial mode (:func:`~keyshot_torch.selectors.sensor_params`)."""
-    return sensor_params(selector_name, params, stereo=True, imu=mode == "stereo-inertial")
+    return sensor_params(selector_name, params, stereo=not mode.startswith("mono"), imu=mode.endswith("-inertial"))
 
 
 def load_odometry_config(config_path: str | Path | None, mode: str) -> OdometryConfig:

@@ -57,7 +57,7 @@ Sensor = Literal["monocular", "stereo", "imu_monocular", "imu_stereo"]
 class OrbSlam3Config:
     """Settings of :class:`OrbSlam3Selector`; ``fps`` sets ``mMaxFrames``, ``close_depth_baselines`` the close
     depth (35 baselines), ``inertial_interval_s`` the inertial time rule. For budget sweeps: ``ref_ratio`` replaces
-    ``thRefRatio`` (null: ORB-SLAM3's rule of the module docstring) and ``max_frames`` ``mMaxFrames`` (null:
+    ``thRefRatio`` once the map holds 2 key-frames (null: ORB-SLAM3's rule of the module docstring) and ``max_frames`` ``mMaxFrames`` (null:
     ``int(fps)``)."""
 
     sensor: Sensor = "stereo"

@@ -61,6 +61,22 @@ def test_orb_c1a_fires_after_max_frames_when_mapping_is_busy():
     assert keyframes(decisions) == [(0, "first"), (10, "orb_c1a")]
 
 
+def test_orb_sweep_parameters_replace_thratio_and_max_frames():
+    # after the key-frame of 70 points: 60 and 50 tracked; thRefRatio 0.75 inserts at 50 (< 52.5), 0.6 never
+    # (< 42), 0.9 at 60 (< 63) and again at 50 (< 0.9 * 60)
+    frames = frames_of([BASE, BASE[:70], BASE[:70], BASE[:60], BASE[:50]])
+    assert keyframes(run_selector(orb(), frames)[0]) == [(0, "first"), (1, "orb_c1b"), (4, "orb_c1b")]
+    assert keyframes(run_selector(orb(ref_ratio=0.6), frames)[0]) == [(0, "first"), (1, "orb_c1b")]
+    assert keyframes(run_selector(orb(ref_ratio=0.9), frames)[0]) == [(0, "first"), (1, "orb_c1b"), (3, "orb_c1b"),
+                                                                    (4, "orb_c1b")]
+    decisions, _ = run_selector(orb(max_frames=7, **BUSY), frames_of([BASE] + [BASE[:70]] * 25))
+    assert keyframes(decisions) == [(0, "first"), (7, "orb_c1a")]  # mMaxFrames 7 instead of 20
+    with pytest.raises(InputError, match="ref_ratio"):
+        orb(ref_ratio=0.0)
+    with pytest.raises(InputError, match="max_frames"):
+        orb(max_frames=0)
+
+
 def test_orb_c1c_weak_tracking_in_stereo_only():
     frames = frames_of([BASE] + [BASE[:40]] * 12)  # 40 < 0.25 * 200
     decisions, _ = run_selector(orb(**BUSY), frames)

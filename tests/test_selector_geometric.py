@@ -107,6 +107,11 @@ def test_threshold_formula_and_its_coefficients():
     assert easier[0] > easier[1] > easier[2]
     fixed = dataclasses.replace(cfg, adaptive_threshold=False)
     assert change_threshold(100, 60, 80, (200, 20), fixed) == pytest.approx(0.6 * 80)
+    scaled = dataclasses.replace(cfg, threshold_scale=1.5)  # the budget sweeps' knob: above the floor only
+    assert change_threshold(100, 60, 100, (200, 20), scaled) == pytest.approx(1.5 * expected)
+    assert change_threshold(100, 60, 80, (200, 20), dataclasses.replace(fixed, threshold_scale=0.5)) == \
+        pytest.approx(0.3 * 80)
+    assert change_threshold(100, 0, 2, (100, 0), dataclasses.replace(cfg, threshold_scale=0.1)) == 5.0  # the floor
 
 
 def test_threshold_floor_keeps_a_still_camera_from_passing():

@@ -4,7 +4,7 @@
 # EuRoC's IMU noise), in stereo-inertial and mono-inertial modes, 10 runs each: one world per flight
 # (world_seed 0) recorded with 10 noise seeds (image noise, exposure, IMU noise; the odometry's seed too).
 # Outputs besides results.md: protocol.md (the table with the paper's figures beside, the Wilcoxon p over the
-# seeds, key-frames inserted / alive, ms per frame and s per run) and ate_cdf_<mode>.png (its figures 4 and 5).
+# seeds, key-frames inserted / alive, ms per frame and s per run) and protocol_cdf_<mode>.png (its figures 4 and 5).
 # mono-inertial is the odometry mode of issue 15; until it lands this file is refused with a message naming it.
 # 2 flights x 10 seeds x 2 modes x 2 selectors = 80 cells and 20 worlds; see benchmarks/README.md for its run
 # time here and on a Ray cluster.

@@ -16,7 +16,7 @@ Run folder ``DIR``:
 * ``timing.csv``, ``timing.md``: the cells' wall-clock times, kept out of the results (the rows of ``cells/``
   and the ``timing.json`` of each ``runs/<cell>/`` hold them too);
 * slam grids: ``protocol.md`` (:mod:`.protocol`: the geometric method against the baseline per sequence and
-  mode over the seeds, the paper's figures beside, with the times) and ``ate_cdf_<mode>.png``; with ``sweeps``,
+  mode over the seeds, the paper's figures beside, with the times) and ``protocol_cdf_<mode>.png``; with ``sweeps``,
   ``budget.md`` and ``budget_curves.png`` (:mod:`.budget_curves`: ATE at matched key-frame counts).
 
 Per cell, slam: :func:`~keyshot_torch.evaluation.odometry_run.run_odometry` and
@@ -361,7 +361,7 @@ def _protocol_outputs(config: AblationConfig, rows: list[dict], out_dir: Path) -
         table = protocol_table(rows, config.baseline, PROTOCOL_METHOD)
         text = f"# Protocol: {PROTOCOL_METHOD} against {config.baseline}\n\n" + protocol_markdown(
             table, config.baseline, PROTOCOL_METHOD)
-        written = plot_ate_cdf(rows, [config.baseline, PROTOCOL_METHOD], out_dir / "ate_cdf.png")
+        written = plot_ate_cdf(rows, [config.baseline, PROTOCOL_METHOD], out_dir / "protocol_cdf.png")
         plots += [p.name for p in written]
         text += "".join(f"\n![{p.name}]({p.name})\n" for p in written)
         write_text_atomic(out_dir / "protocol.md", text)

@@ -33,6 +33,8 @@ def test_matched_counts_lie_in_every_seeds_overlap():
     assert matched_counts(a, b, 3) == pytest.approx([20.0, 30.0, 40.0])
     assert len(matched_counts(a, {0: (np.array([41.0, 50.0]), np.array([0.1, 0.1]))})) == 0
     assert len(matched_counts(a, {5: b[0]})) == 0
+    single = {**b, 1: (np.array([30.0]), np.array([0.07]))}  # seed 1 has its default point only: left out
+    assert matched_counts(a, single, 3) == pytest.approx([20.0, 30.0, 40.0])
 
 
 def test_wilcoxon_finds_a_known_shift_and_not_noise():

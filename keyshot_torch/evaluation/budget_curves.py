@@ -8,9 +8,9 @@ variant of the same selector (no parameters: the sweep's default point), as :fun
 ATE at a matched count (:func:`interpolate_at`): points of equal count are averaged, then a monotone
 piecewise-cubic (PCHIP, :class:`scipy.interpolate.PchipInterpolator`) through the points sorted by count is
 evaluated; it never overshoots the data between two points, and counts outside a curve's range give NaN (no
-extrapolation). Two curves are compared at counts inside both their ranges on every seed
-(:func:`matched_counts`), and the per-seed differences at each count are tested by the paired Wilcoxon
-signed-rank test of :func:`~keyshot_torch.evaluation.protocol.paired_wilcoxon`.
+extrapolation). Two curves are compared at counts inside both their ranges on every seed where both have two
+points or more (:func:`matched_counts`), and the per-seed differences at each count are tested by the paired
+Wilcoxon signed-rank test of :func:`~keyshot_torch.evaluation.protocol.paired_wilcoxon`.
 """
 from __future__ import annotations
 
@@ -53,16 +53,24 @@ def interpolate_at(counts, ates, at) -> np.ndarray:
     return out
 
 
+def curve_seeds(curves_a: dict, curves_b: dict) -> list:
+    """The seeds on which both selectors have a curve of at least two distinct counts (a partial grid leaves
+    some seeds with the default point alone)."""
+    return sorted(s for s in set(curves_a) & set(curves_b)
+                  if len(np.unique(curves_a[s][0])) >= 2 and len(np.unique(curves_b[s][0])) >= 2)
+
+
 def matched_counts(curves_a: dict, curves_b: dict, points: int = 5) -> np.ndarray:
-    """``points`` evenly spaced counts inside the ranges of every seed's curve of both selectors.
+    """``points`` evenly spaced counts inside the ranges of both selectors' curves on every seed of
+    :func:`curve_seeds`.
 
     Args:
         curves_a, curves_b: seed -> ``(counts (P,), ates (P,))``.
 
     Returns:
-        ``(points,)`` counts, or ``(0,)`` when the ranges do not overlap on some common seed (or none is common).
+        ``(points,)`` counts, or ``(0,)`` when the ranges do not overlap on some such seed (or there is none).
     """
-    seeds = sorted(set(curves_a) & set(curves_b))
+    seeds = curve_seeds(curves_a, curves_b)
     if not seeds:
         return np.zeros(0)
     low = max(min(c[0]) for curves in (curves_a, curves_b) for s, c in curves.items() if s in seeds)
@@ -101,9 +109,10 @@ def seed_curves(rows: list[dict], members: list[str], sequence: str, mode: str, 
 
 
 def compare_curves(curves_a: dict, curves_b: dict, points: int = 5) -> list[dict]:
-    """At each matched count: both curves' mean ATE over the seeds and the paired test of ``a - b``."""
+    """At each matched count: both curves' mean ATE over the seeds of :func:`curve_seeds` and the paired test of
+    ``a - b``."""
     at = matched_counts(curves_a, curves_b, points)
-    seeds = sorted(set(curves_a) & set(curves_b))
+    seeds = curve_seeds(curves_a, curves_b)
     out = []
     for count in at:
         a = [float(interpolate_at(*curves_a[s], [count])[0]) for s in seeds]
@@ -131,7 +140,11 @@ def budget_markdown(rows: list[dict], variants, reference: str = "orbslam3-ref",
                 for sweep, names in members.items():
                     if sweep == reference:
                         continue
-                    for c in compare_curves(seed_curves(ok, names, sequence, mode, key), ref, points):
+                    compared = compare_curves(seed_curves(ok, names, sequence, mode, key), ref, points)
+                    if not compared:
+                        lines.append(f"| {sequence} | {mode} | {key} | {sweep} | no count range common to "
+                                     f"every seed's curves | - | - | - | - | - |")
+                    for c in compared:
                         ratio = c["ate_a_m"] / c["ate_b_m"] if c["ate_b_m"] else float("nan")
                         p = c["wilcoxon"]["p"]
                         lines.append(f"| {sequence} | {mode} | {key} | {sweep} | {c['count']:.0f} | "

@@ -122,3 +122,21 @@ def test_the_protocol_config_lists_modes_by_name_and_refuses_unknown_ones():
     with pytest.raises(InputError, match="ref_ratio"):
         ablation_config_from_dict({**base, "sweeps": [{"name": "x", "selector": "orbslam3", "param": "ref_ratio",
                                                       "values": [1.5]}]})
+
+
+def test_budget_markdown_compares_each_sweep_with_orbslam3s():
+    from keyshot_torch.evaluation.budget_curves import budget_markdown
+
+    variants = [VariantSpec("orbslam3", "orbslam3"), VariantSpec("geometric", "geometric"),
+                VariantSpec("orb-c3-1", "orbslam3", {"inertial_interval_s": 1.0}, "orb-c3", "inertial_interval_s", 1.0),
+                VariantSpec("geo-imu-2", "geometric", {"imu_threshold_m_s2": 2.0}, "geo-imu", "imu_threshold_m_s2",
+                            2.0)]
+    rows = []
+    for seed in range(3):
+        rows += [_row("orbslam3", seed, 0.040, 30, 30), _row("orb-c3-1", seed, 0.060, 10, 10),
+                 _row("geometric", seed, 0.030, 20, 20), _row("geo-imu-2", seed, 0.040, 12, 12)]
+    text = budget_markdown(rows, variants)
+    # at 20 key-frames alive: ORB-SLAM3's line through (10, 0.06) and (30, 0.04) gives 0.05, geometric 0.03
+    assert "| mh01 | stereo-inertial | keyframes_alive | geo-imu | orb-c3 | 20 | 0.0300 | 0.0500 | 0.600 | 0.250 | 3 |" \
+        in text
+    assert budget_markdown(rows, variants[1:2]) == ""

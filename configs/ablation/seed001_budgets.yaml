@@ -3,7 +3,7 @@
 # threshold scale, VINS-Mono's parallax, the interval's N); the plain variants are the curves' default points.
 # budget.md gives the ATE at matched key-frame counts (alive at the end and inserted), interpolated on each seed's
 # curve, with a paired Wilcoxon signed-rank test over the seeds; budget_curves.png the curves. The four euroc-
-# difficulty flights, whole, both inertial modes, 10 noise seeds of one world each: 4 x 10 x 2 x 15 = 1200 cells
+# difficulty flights, whole, both inertial modes, 10 noise seeds of one world each: 4 x 10 x 2 x 20 = 1600 cells
 # (40 worlds); a cluster's job (benchmarks/README.md). Reduced version: seed001_short.yaml.
 kind: slam
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
@@ -40,6 +40,14 @@ sweeps:
     selector: geometric
     param: threshold_scale
     values: [0.6, 1.6]
+  - name: orbslam3-c3           # inertial modes: ORB-SLAM3's 0.5 s rule sets its budget
+    selector: orbslam3
+    param: inertial_interval_s
+    values: [0.25, 1.0]
+  - name: geometric-imu          # ... and the IMU trigger the geometric method's
+    selector: geometric
+    param: imu_threshold_m_s2
+    values: [0.5, 2.0]
   - name: vins-parallax
     selector: vins
     param: min_parallax_px

@@ -3,8 +3,9 @@
 # 3 blur sub-poses instead of the profile's 5 (the render's cost), 3 noise seeds of one world each
 # (world_seed 0: scene, trajectory and landmarks fixed; the seed redraws the image noise, exposure drift and
 # IMU noise, and seeds the odometry), stereo-inertial, ORB-SLAM3's rules against the geometric method; plus a
-# small budget sweep of their main parameters, 3 values each (the plain variants are the sweeps' default
-# points). VINS and interval sweeps are in seed001_tables.yaml; they did not fit this machine's session.
+# small budget sweep, 3 values each (the plain variants are the sweeps' default points): their main visual
+# parameters, and the inertial rules that set the budget in this mode. VINS and interval sweeps are in
+# seed001_budgets.yaml; they did not fit this machine's session.
 # Add mono-inertial to modes once the odometry has it (issue 15). Full protocol: seed001_tables.yaml.
 kind: slam
 seeds: [0, 1, 2]
@@ -34,4 +35,14 @@ sweeps:
     selector: geometric
     param: threshold_scale
     values: [0.6, 1.6]
+  # In inertial modes the budgets are set by the time and IMU rules, not the visual ones (measured: the two sweeps
+  # above moved no key-frame count on these flights): ORB-SLAM3's c3 interval and the geometric IMU trigger.
+  - name: orbslam3-c3
+    selector: orbslam3
+    param: inertial_interval_s
+    values: [0.25, 1.0]
+  - name: geometric-imu
+    selector: geometric
+    param: imu_threshold_m_s2
+    values: [0.5, 2.0]
 baseline: orbslam3

@@ -122,34 +122,38 @@ def compare_curves(curves_a: dict, curves_b: dict, points: int = 5) -> list[dict
     return out
 
 
-def budget_markdown(rows: list[dict], variants, reference: str = "orbslam3-ref", points: int = 3) -> str:
-    """Per sequence, mode and count kind: every other sweep against ``reference``'s at matched counts."""
+def budget_markdown(rows: list[dict], variants, baseline_selector: str = "orbslam3", points: int = 3) -> str:
+    """Per sequence, mode and count kind: every other selector's sweep against each sweep of
+    ``baseline_selector`` at matched counts (module docstring). Empty without a sweep of that selector."""
     members = curve_members(variants)
-    if reference not in members:
+    selector_of = {v.sweep: v.selector for v in variants if v.sweep is not None}
+    references = [name for name in members if selector_of[name] == baseline_selector]
+    others = [name for name in members if selector_of[name] != baseline_selector]
+    if not references:
         return ""
     ok = [r for r in rows if r.get("status") == "ok"]
     lines = ["## Equal key-frame budgets", "",
-             f"ATE (Sim(3), mean over seeds) at matched key-frame counts, interpolated (PCHIP) on each seed's "
-             f"curve; p: paired Wilcoxon signed-rank over the seeds of other - {reference}.", "",
-             "| sequence | mode | count | selector | count value | ATE [m] | "
-             f"{reference} ATE [m] | ratio | p | seeds |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "ATE (Sim(3), mean over seeds) at matched key-frame counts, interpolated (PCHIP) on each seed's curve "
+             "(seeds where both curves have two points or more); ratio = sweep / reference; p: paired Wilcoxon "
+             "signed-rank over those seeds of sweep - reference.", "",
+             "| sequence | mode | count | sweep | reference | count value | ATE [m] | reference ATE [m] | ratio | p | "
+             "seeds |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for sequence in dict.fromkeys(r["sequence"] for r in ok):
         for mode in dict.fromkeys(r["mode"] for r in ok):
             for key in COUNT_KEYS:
-                ref = seed_curves(ok, members[reference], sequence, mode, key)
-                for sweep, names in members.items():
-                    if sweep == reference:
-                        continue
-                    compared = compare_curves(seed_curves(ok, names, sequence, mode, key), ref, points)
-                    if not compared:
-                        lines.append(f"| {sequence} | {mode} | {key} | {sweep} | no count range common to "
-                                     f"every seed's curves | - | - | - | - | - |")
-                    for c in compared:
-                        ratio = c["ate_a_m"] / c["ate_b_m"] if c["ate_b_m"] else float("nan")
-                        p = c["wilcoxon"]["p"]
-                        lines.append(f"| {sequence} | {mode} | {key} | {sweep} | {c['count']:.0f} | "
-                                     f"{c['ate_a_m']:.4f} | {c['ate_b_m']:.4f} | {ratio:.3f} | "
-                                     f"{'-' if p is None else f'{p:.3f}'} | {c['wilcoxon']['n']} |")
+                for reference in references:
+                    ref = seed_curves(ok, members[reference], sequence, mode, key)
+                    for sweep in others:
+                        head = f"| {sequence} | {mode} | {key} | {sweep} | {reference} |"
+                        compared = compare_curves(seed_curves(ok, members[sweep], sequence, mode, key), ref, points)
+                        if not compared:
+                            lines.append(f"{head} no count range common to both curves on the seeds | - | - | - | "
+                                         "- | - |")
+                        for c in compared:
+                            ratio = c["ate_a_m"] / c["ate_b_m"] if c["ate_b_m"] else float("nan")
+                            p = c["wilcoxon"]["p"]
+                            lines.append(f"{head} {c['count']:.0f} | {c['ate_a_m']:.4f} | {c['ate_b_m']:.4f} | "
+                                         f"{ratio:.3f} | {'-' if p is None else f'{p:.3f}'} | {c['wilcoxon']['n']} |")
     return "\n".join(lines) + "\n"
 
 

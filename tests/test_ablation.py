@@ -89,7 +89,7 @@ def test_every_shipped_config_loads():
                 load_ablation_config(path)
             continue
         counts[path.stem] = len(expand_cells(load_ablation_config(path)))
-    assert counts["seed001_short"] == 6 * 2 * 3
+    assert counts["seed001_short"] == 10 * 2 * 3
     assert counts["demo_small"] == 2
     assert counts["euroc_selectors"] == 5 * 2 * 2 * 2
     assert counts["keyshot_parts"] == 9 * 3

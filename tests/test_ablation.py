@@ -21,6 +21,7 @@ from keyshot_torch.commands.ablate import ablate_command
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation import ablation
 from keyshot_torch.evaluation.ablation_backends import Done, Failed, guarded, run_tasks
+from keyshot_torch.odometry.config import MODES
 from keyshot_torch.evaluation.ablation_config import (
     ablation_config_from_dict,
     expand_cells,
@@ -74,11 +75,13 @@ def test_every_shipped_config_loads():
     shared_path("euroc_gt", "MH_01_easy.txt")
     counts = {}
     for path in sorted((PROJECT_ROOT / "configs" / "ablation").glob("*.yaml")):
-        policies = [s["params"]["policy"] for s in yaml.safe_load(path.read_text()).get("selectors", [])
-                    if "policy" in s.get("params", {})]
+        data = yaml.safe_load(path.read_text())
+        policies = [s["params"]["policy"] for s in data.get("selectors", []) if "policy" in s.get("params", {})]
         if any(not (PROJECT_ROOT / policy).exists() for policy in policies):
             continue  # a trained policy is needed (the config is rejected without it)
         counts[path.stem] = len(expand_cells(load_ablation_config(path)))
+    assert counts["seed001_short"] == 10 * 2 * 3
+    assert counts["seed001_tables"] == 2 * 10 * 2 * 2
     assert counts["demo_small"] == 2
     assert counts["euroc_selectors"] == 5 * 2 * 2 * 2
     assert counts["keyshot_parts"] == 9 * 3

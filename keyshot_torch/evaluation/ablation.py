@@ -14,7 +14,10 @@ Run folder ``DIR``:
 * ``results.csv``, ``results.md`` and the plots (:mod:`.ablation_report`), rewritten at the end of every run;
   a sequence inside ``DIR`` (the cache) is named relative to it, so two identical runs give the same bytes;
 * ``timing.csv``, ``timing.md``: the cells' wall-clock times, kept out of the results (the rows of ``cells/``
-  and the ``timing.json`` of each ``runs/<cell>/`` hold them too).
+  and the ``timing.json`` of each ``runs/<cell>/`` hold them too);
+* slam grids: ``protocol.md`` (:mod:`.protocol`: the geometric method against the baseline per sequence and
+  mode over the seeds, the paper's figures beside, with the times) and ``protocol_cdf_<mode>.png``; with ``sweeps``,
+  ``budget.md`` and ``budget_curves.png`` (:mod:`.budget_curves`: ATE at matched key-frame counts).
 
 Per cell, slam: :func:`~keyshot_torch.evaluation.odometry_run.run_odometry` and
 :func:`~keyshot_torch.evaluation.odometry_run.odometry_metrics` over the first ``frames`` frames, with the cell's seed
@@ -50,6 +53,7 @@ RESULTS_CSV = "results.csv"
 RESULTS_MD = "results.md"
 TIMING_CSV = "timing.csv"
 TIMING_MD = "timing.md"
+PROTOCOL_METHOD = "geometric"  # the variant protocol.md compares with the baseline
 
 
 def _digest(data) -> str:
@@ -84,18 +88,18 @@ class CellTask:
     run_dir: str
 
 
-def _resolved_synth(cell: Cell, frames: int | None) -> dict:
+def _resolved_synth(cell: Cell, frames: int | None, world_seed: int | None = None) -> dict:
     """The SynthConfig of a synthetic cell's world, every default filled in, as plain values."""
     from ..synth.config import SynthConfig
 
-    synth = synth_config_dict(cell.sequence, cell.seed, frames)
+    synth = synth_config_dict(cell.sequence, cell.seed, frames, world_seed)
     return to_dict(from_dict(SynthConfig, synth, where=f"{cell.name}: synth ({cell.sequence.path})"))
 
 
-def world_folder(out_dir: Path, cell: Cell, frames: int | None) -> Path:
+def world_folder(out_dir: Path, cell: Cell, frames: int | None, world_seed: int | None = None) -> Path:
     """Where the world of a synthetic cell's sequence and seed lives in the cache (named by a hash of the
     resolved SynthConfig, so a changed default generates the world again)."""
-    digest = _digest(_resolved_synth(cell, frames))
+    digest = _digest(_resolved_synth(cell, frames, world_seed))
     return out_dir / CACHE_DIR / f"{cell.sequence.name}__seed{cell.seed}__{digest}"
 
 
@@ -131,8 +135,11 @@ def _slam_cell(task: CellTask) -> dict:
     metrics.update(selector=task.selector, selector_params=params, mode=task.mode, sequence=task.sequence_path)
     write_odometry(result, metrics, None, task.run_dir)
     ms = result.ms_per_frame()
-    ate, ate_kf = metrics["ate"] or {}, metrics["ate_keyframes"] or {}
+    ate, ate_kf, ate_sim3 = metrics["ate"] or {}, metrics["ate_keyframes"] or {}, metrics["ate_sim3"] or {}
+    map_stats = metrics.get("map") or {}
     return {"frames": result.frames, "keyframes": len(result.keyframes), "wall_s": wall_s,
+            "keyframes_inserted": map_stats.get("keyframes_inserted"),
+            "keyframes_alive": map_stats.get("keyframes_alive"), "ate_sim3_rmse_m": ate_sim3.get("rmse"),
             "tracking_failures": len(result.failures), "ate_rmse_m": ate.get("rmse"), "ate_mean_m": ate.get("mean"),
             "ate_median_m": ate.get("median"), "ate_max_m": ate.get("max"), "ate_keyframes_rmse_m": ate_kf.get("rmse"),
             **{f"{stage}_ms_per_frame": ms.get(stage) for stage in ("front_end", "selector")},
@@ -189,7 +196,8 @@ def resolved_settings(config: AblationConfig, cell: Cell) -> dict:
     :class:`~keyshot_torch.odometry.OdometryConfig`; keyshot: the :class:`KeyShotConfig` (``fps`` as set; None
     takes the sequence's rate); a synthetic sequence adds its :class:`~keyshot_torch.synth.config.SynthConfig`.
     """
-    settings = {"synth": _resolved_synth(cell, config.frames)} if cell.sequence.synthetic else {}
+    settings = ({"synth": _resolved_synth(cell, config.frames, config.world_seed)} if cell.sequence.synthetic
+                else {})
     if config.kind == "keyshot":
         from ..keyshot.config import KeyShotConfig
 
@@ -211,8 +219,13 @@ def _identity(config: AblationConfig, cell: Cell) -> dict:
     definition = {"kind": config.kind, "selector": cell.variant.selector, "sequence": str(cell.sequence.path),
                   "seed": cell.seed, "mode": cell.mode, "frames": config.frames, "tolerance": config.tolerance,
                   "settings": resolved_settings(config, cell)}
-    return {"cell": cell.name, "kind": config.kind, "variant": cell.variant.name, "selector": cell.variant.selector,
-            "sequence": cell.sequence.name, "seed": cell.seed, "mode": cell.mode, "definition": _digest(definition)}
+    identity = {"cell": cell.name, "kind": config.kind, "variant": cell.variant.name,
+                "selector": cell.variant.selector, "sequence": cell.sequence.name, "seed": cell.seed, "mode": cell.mode,
+                "definition": _digest(definition)}
+    if cell.variant.sweep is not None:
+        identity.update(sweep=cell.variant.sweep, sweep_param=cell.variant.sweep_param,
+                        sweep_value=cell.variant.sweep_value)
+    return identity
 
 
 def _finished_row(path: Path, identity: dict) -> dict | None:
@@ -249,11 +262,11 @@ def run_ablation(config: AblationConfig, out_dir: str | Path, backend: str = DEF
     for i in todo:
         cell = cells[i]
         if cell.sequence.synthetic:
-            folder = world_folder(out_dir, cell, config.frames)
+            folder = world_folder(out_dir, cell, config.frames, config.world_seed)
             sequence_paths[i] = str(folder)
             if not (folder / "summary.json").is_file():
-                worlds.setdefault(str(folder), WorldTask(synth_config_dict(cell.sequence, cell.seed, config.frames),
-                                                         str(cell.sequence.path), str(folder)))
+                synth = synth_config_dict(cell.sequence, cell.seed, config.frames, config.world_seed)
+                worlds.setdefault(str(folder), WorldTask(synth, str(cell.sequence.path), str(folder)))
     world_tasks = list(worlds.values())
     world_errors: dict[str, str] = {}
     parallel = [0]  # the worker counts the backend reports
@@ -328,9 +341,38 @@ def write_results(config: AblationConfig, rows: list[dict], out_dir: Path) -> li
         timing = keyshot_timing_markdown(rows, title)
     write_text_atomic(out_dir / TIMING_MD, timing)
     plots = write_plots(rows, config.kind, out_dir)
+    if config.kind == "slam":
+        plots += _protocol_outputs(config, rows, out_dir)
     if plots:
         text += "\n## Plots\n\n" + "\n".join(f"![{name}]({name})" for name in plots) + "\n"
     write_text_atomic(out_dir / RESULTS_MD, text)
+    return plots
+
+
+def _protocol_outputs(config: AblationConfig, rows: list[dict], out_dir: Path) -> list[str]:
+    """``protocol.md`` with the CDF plots and, for a grid with sweeps, ``budget.md`` with the curves; returns the
+    plot file names."""
+    from .budget_curves import budget_markdown, plot_budget_curves
+    from .protocol import plot_ate_cdf, protocol_markdown, protocol_table
+
+    names = [v.name for v in config.variants]
+    plots = []
+    if config.baseline and PROTOCOL_METHOD in names and PROTOCOL_METHOD != config.baseline:
+        table = protocol_table(rows, config.baseline, PROTOCOL_METHOD)
+        text = f"# Protocol: {PROTOCOL_METHOD} against {config.baseline}\n\n" + protocol_markdown(
+            table, config.baseline, PROTOCOL_METHOD)
+        written = plot_ate_cdf(rows, [config.baseline, PROTOCOL_METHOD], out_dir / "protocol_cdf.png")
+        plots += [p.name for p in written]
+        text += "".join(f"\n![{p.name}]({p.name})\n" for p in written)
+        write_text_atomic(out_dir / "protocol.md", text)
+    if any(v.sweep for v in config.variants):
+        text = budget_markdown(rows, config.variants)
+        if text:
+            figure = plot_budget_curves(rows, config.variants, out_dir / "budget_curves.png")
+            if figure is not None:
+                plots.append(figure.name)
+                text += f"\n![{figure.name}]({figure.name})\n"
+            write_text_atomic(out_dir / "budget.md", text)
     return plots
 
 

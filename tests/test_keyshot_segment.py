@@ -200,7 +200,9 @@ def test_a_segmenter_without_history_decides_exactly_the_same_in_bounded_memory(
     assert (full.segments, full.keyframes, full.boundaries) == (bounded.segments, bounded.keyframes,
                                                                 bounded.boundaries)
     assert len(full.segments) > 20 and len(full.keyframes) > 100
-    assert full.held == 3 * n and max(held) < 3 * (StreamingSegmenter.DROP_EVERY + 2 * full.latency)
+    # six per-frame histories (consistency, kinds, sharpness, histograms, two smoothed copies), the range window
+    assert full.held == 6 * n + params.range_window
+    assert max(held) < 6 * (StreamingSegmenter.DROP_EVERY + 2 * full.latency) + params.range_window
     assert bounded.consistency[n - 1] == curve[-1] and len(bounded.consistency) == n
     with pytest.raises(IndexError, match="dropped|outside"):
         bounded.consistency[0]

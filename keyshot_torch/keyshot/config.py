@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 from ..config import Seed, require
 from ..errors import InputError
@@ -26,6 +27,11 @@ class KeyShotConfig:
     """Steps 3-5 of the key-shot method and the streaming pipeline around them.
 
     Attributes:
+        profile: ``"adaptive"`` (the default) or ``"published"``. ``published`` is the method as published and
+            as first built here: boundaries by the fixed depths ``boundary_depth`` / ``boundary_depth_both``, no
+            cut, blank or fade rule, key-shots by consistency alone. ``adaptive`` scales the boundary depths to
+            the video's own curve (``boundary_prominence`` ...), labels cuts, blank stretches and fades
+            (``blank_contrast`` ...) and prefers sharp key-frames (``sharp_window_s``, ``keyshot_sharpness``).
         appearance: steps 1-2 (working size, 32 x 24 grid, 16 bins, motion model).
         fps: the source's frame rate; None takes the source's own rate
             (:func:`~keyshot_torch.keyshot.pipeline.run_keyshot`) or 10 fps.
@@ -53,6 +59,22 @@ class KeyShotConfig:
             investigations the turns out of an item and into the next dip 0.3-0.7 below the item's side but
             only 0.15-0.3 below the walk between them, which is itself inconsistent; orbiting an item dips
             0.15-0.3 on both sides.
+        boundary_prominence: (adaptive) the deeper side of a boundary's minimum must reach this fraction of the
+            consistency's range (its 5th to 95th percentile over the last ``boundary_range_s`` of view frames, up
+            to the look-ahead) ...
+        boundary_prominence_both: ... and the shallower side this fraction plus ``boundary_view_slope`` times
+            how far the similarity ``s`` of the views at the two sides' highest points (their scene histograms)
+            exceeds ``boundary_view_knee``: ``0.1 + 1.6 max(0, s - 0.3)`` ranges. Measured on synthetic seeds
+            0-2 (tuning, default world and the tests' short script): around true view changes s is 0.16-0.59
+            with shallow sides of 0.34-1.4 ranges; around dips inside an orbit s is 0.55-0.71 with shallow
+            sides of 0.3-0.57 ranges; the line leaves 0.13 or more to the nearest of either.
+        boundary_view_slope, boundary_view_knee: see ``boundary_prominence_both``.
+        boundary_noise: (adaptive) both sides must also reach this many times the curve's noise (the scaled
+            median absolute step of the same values) ...
+        boundary_min_depth: ... and this (a curve that moves by less has no structure to cut at).
+        boundary_min_range: the range is taken as at least this: in its first seconds a video has not shown its
+            range yet (0.45 on rendered worlds, 0.41 on the room walk's first 14 s).
+        boundary_range_s: the span of recent frames the range and noise are taken over.
         boundary_floor: a minimum followed by at least half a ``boundary_window_s`` of frames within this of
             it (a whip pan: consistency near 0 for a second or more) has its "after" side measured past them
             (see ``segment.py``); None: off. It doubles the boundary look-ahead.
@@ -63,6 +85,22 @@ class KeyShotConfig:
         max_gap_s: within a segment, a key-frame is drawn at random (seeded) between 0.5 and 1 times this after
             the previous key-frame (or the segment start) when no peak came first; None draws none.
         seed: seed of those draws.
+        blank_contrast: (adaptive) a frame whose gray-level standard deviation (0..1, on the working image) is
+            below this is blank: black, a covered lens, a fade's dark end (every real clip in
+            ``../shared/data/video`` stays at 0.16 or more); None: no blank rule (nor fades).
+        fade_s: a frame within this of a blank one ...
+        fade_fraction: ... whose contrast is below this fraction of the highest contrast within ``fade_s`` on its
+            other side is part of the fade (a fade scales the contrast with the picture).
+        cut_similarity: (adaptive) a cut is a frame whose mean cell similarity to the previous one is at most this
+            ...; None: no cut rule.
+        cut_ratio: ... and at most this times the median similarity of the ``cut_context_s`` before and after it.
+        cut_scene: ... and whose unwarped 6 x 6 scene histograms are at most this similar to the previous
+            frame's (``keyshot/transitions.py`` gives the measured values).
+        cut_context_s: the steady stretch looked at on each side of a cut (at least one frame).
+        sharp_window_s: (adaptive) a key-frame is the sharpest analysed frame (variance of the Laplacian on the
+            working image) within this of the consistency peak that makes it; None: the peak itself.
+        keyshot_sharpness: (adaptive) a segment's key-shot is its most consistent key-frame among those at least
+            this times as sharp as the segment's sharpest key-frame (0: consistency alone).
         scene_grid: ``(columns, rows)`` of the scene model's histogram grid (6 x 6).
         scene_bins: gray-value bins of the scene model's histograms (16).
         alpha: EMA factor of the scene model per frame at ``alpha_fps``: ``H_t = (1 - α) D_t + α H_{t-1}``.
@@ -95,10 +133,28 @@ class KeyShotConfig:
     boundary_depth: float = 0.25
     boundary_depth_both: float | None = 0.2
     boundary_floor: float | None = 0.05
+    profile: Literal["adaptive", "published"] = "adaptive"
+    boundary_prominence: float = 0.4
+    boundary_prominence_both: float = 0.1
+    boundary_view_slope: float = 1.6
+    boundary_view_knee: float = 0.3
+    boundary_noise: float = 3.0
+    boundary_min_depth: float = 0.05
+    boundary_min_range: float = 0.3
+    boundary_range_s: float = 60.0
     peak_smoothing_s: float = 0.0
     peak_window_s: float = 1.5
     max_gap_s: float | None = 5.0
     seed: Seed = 0
+    blank_contrast: float | None = 0.03
+    fade_s: float = 2.0
+    fade_fraction: float = 0.7
+    cut_similarity: float | None = 0.5
+    cut_ratio: float = 0.6
+    cut_scene: float = 0.5
+    cut_context_s: float = 0.3
+    sharp_window_s: float | None = 0.3
+    keyshot_sharpness: float = 0.5
     scene_grid: tuple[int, int] = (6, 6)
     scene_bins: int = 16
     alpha: float = 0.95
@@ -128,6 +184,27 @@ class KeyShotConfig:
                 "boundary_depth_both", "None or a value in (0, boundary_depth]")
         require(self, self.boundary_floor is None or 0 <= self.boundary_floor < 1, "boundary_floor",
                 "None or a value in [0, 1)")
+        require(self, self.profile in ("adaptive", "published"), "profile", "'adaptive' or 'published'")
+        require(self, self.boundary_prominence > 0, "boundary_prominence", "a fraction > 0")
+        require(self, self.boundary_prominence_both > 0, "boundary_prominence_both", "a fraction > 0")
+        require(self, self.boundary_view_slope >= 0, "boundary_view_slope", "a factor >= 0")
+        require(self, 0 <= self.boundary_view_knee <= 1, "boundary_view_knee", "a value in [0, 1]")
+        require(self, self.boundary_noise >= 0, "boundary_noise", "a factor >= 0")
+        require(self, 0 <= self.boundary_min_depth < 1, "boundary_min_depth", "a value in [0, 1)")
+        require(self, 0 <= self.boundary_min_range <= 1, "boundary_min_range", "a value in [0, 1]")
+        require(self, self.boundary_range_s > 0, "boundary_range_s", "a duration > 0")
+        require(self, self.blank_contrast is None or 0 < self.blank_contrast < 1, "blank_contrast",
+                "None or a value in (0, 1)")
+        require(self, self.fade_s >= 0, "fade_s", "a duration >= 0")
+        require(self, 0 < self.fade_fraction < 1, "fade_fraction", "a value in (0, 1)")
+        require(self, self.cut_similarity is None or 0 < self.cut_similarity < 1, "cut_similarity",
+                "None or a value in (0, 1)")
+        require(self, 0 < self.cut_ratio < 1, "cut_ratio", "a value in (0, 1)")
+        require(self, 0 < self.cut_scene <= 1, "cut_scene", "a value in (0, 1]")
+        require(self, self.cut_context_s > 0, "cut_context_s", "a duration > 0")
+        require(self, self.sharp_window_s is None or 0 <= self.sharp_window_s <= self.peak_window_s,
+                "sharp_window_s", "None or a duration in [0, peak_window_s]")
+        require(self, 0 <= self.keyshot_sharpness <= 1, "keyshot_sharpness", "a value in [0, 1]")
         require(self, self.peak_smoothing_s >= 0, "peak_smoothing_s", "a duration >= 0")
         require(self, self.peak_window_s > 0, "peak_window_s", "a duration > 0")
         require(self, self.max_gap_s is None or self.max_gap_s > 0, "max_gap_s", "None or a duration > 0")
@@ -172,6 +249,11 @@ class KeyShotConfig:
     def sigma_frames(self, fps: float) -> float:
         """The stack's Gaussian σ in frames."""
         return self.sigma_fraction * self.delta_frames(fps)
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the adaptive rules are on (``profile`` is not ``published``)."""
+        return self.profile != "published"
 
     def alpha_at(self, fps: float) -> float:
         """The EMA factor per frame at ``fps`` with the time constant of ``alpha`` at ``alpha_fps``."""

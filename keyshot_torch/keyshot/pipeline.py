@@ -47,6 +47,7 @@ Latency: an event about frame t is emitted while frame ``t + latency`` is proces
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -59,6 +60,7 @@ from ..errors import InputError, ShapeError
 from ..stream import discard, drive
 from ..types import Frame
 from ..appearance.cell_histograms import CellHistograms
+from ..appearance.sharpness import laplacian_variance, relative_sharpness
 from .config import KeyShotConfig
 from ..appearance.motion import MotionEstimate, MotionEstimator
 from .result import KeyShotEvent, KeyShotResult, LoopClosure, Segment
@@ -66,6 +68,7 @@ from .scene_model import SceneModels
 from .segment import SegmentParams, StreamingSegmenter, appearance_similarity_matrix
 from .spill import FrameRecords
 from .stack import SpaceTimeStack
+from .transitions import TransitionLabeller, TransitionParams
 
 
 def segment_params(config: KeyShotConfig, fps: float) -> SegmentParams:
@@ -80,7 +83,33 @@ def segment_params(config: KeyShotConfig, fps: float) -> SegmentParams:
         peak_window=max(1, frames(config.peak_window_s, fps)),
         peak_sigma=config.peak_smoothing_s * fps,
         max_gap=None if config.max_gap_s is None else max(1, frames(config.max_gap_s, fps)),
-        seed=config.seed)
+        seed=config.seed,
+        adaptive=config.adaptive,
+        prominence=config.boundary_prominence,
+        prominence_both=config.boundary_prominence_both,
+        view_slope=config.boundary_view_slope,
+        view_knee=config.boundary_view_knee,
+        noise_factor=config.boundary_noise,
+        min_depth=config.boundary_min_depth,
+        min_range=config.boundary_min_range,
+        range_window=max(1, frames(config.boundary_range_s, fps)),
+        sharp_window=(min(frames(config.sharp_window_s, fps), max(1, frames(config.peak_window_s, fps)))
+                      if config.adaptive and config.sharp_window_s is not None else 0),
+        keyshot_sharpness=config.keyshot_sharpness if config.adaptive else 0.0)
+
+
+def transition_params(config: KeyShotConfig, fps: float) -> TransitionParams:
+    """The cut / blank / fade labeller's settings in frames at ``fps`` (every rule off in the published
+    profile)."""
+    frames = KeyShotConfig.frames
+    return TransitionParams(
+        blank_contrast=config.blank_contrast if config.adaptive else None,
+        fade=frames(config.fade_s, fps),
+        fade_fraction=config.fade_fraction,
+        cut_similarity=config.cut_similarity if config.adaptive else None,
+        cut_ratio=config.cut_ratio,
+        cut_scene=config.cut_scene,
+        context=max(1, frames(config.cut_context_s, fps)))
 
 
 def to_working_gray(image: np.ndarray, size: tuple[int, int], index: int = 0) -> np.ndarray:
@@ -194,6 +223,13 @@ class KeyShotPipeline:
         self._stack = SpaceTimeStack(appearance.grid, appearance.working_size, self._delta, self._sigma,
                                      self.config.track_break)
         self._segmenter = StreamingSegmenter(segment_params(self.config, rate), keep_history=False)
+        self._labeller = TransitionLabeller(transition_params(self.config, rate))
+        # what the segmenter takes per frame, in frame order, until all three are known: the consistency, the
+        # final label and the sharpness
+        self._waiting: deque[float] = deque()
+        self._kinds: deque[str] = deque()
+        self._sharpness: deque[float] = deque()
+        self._scenes: deque[np.ndarray] = deque()
         self._records = FrameRecords(self._scene_shape())
         frames = KeyShotConfig.frames
         self._scene = SceneModels(
@@ -206,8 +242,9 @@ class KeyShotPipeline:
             release=self.config.revisit_release,
             stability=self.config.key_model_stability,
             rows=self._records.scene_rows)
-        self.latency = self.stride * (self._stack.latency + self._segmenter.latency)
+        self.latency = self.stride * (max(self._stack.latency, self._labeller.latency) + self._segmenter.latency)
         self._previous: np.ndarray | None = None
+        self._previous_scene: np.ndarray | None = None
         self._measured = 0  # frames through measure() (or the measuring part of process())
         self._finished = False
 
@@ -364,20 +401,39 @@ class KeyShotPipeline:
         scene = self._scene_cells.histograms(self._scene_cells.bins_uint8(gray)).astype(np.float32)
         self._previous = current
         m = motion.matrix
+        mean_similarity = float(similarity.mean())
         self._records.add_analysed((0.5 * (m[0, 0] + m[1, 1]), 0.5 * (m[1, 0] - m[0, 1]), m[0, 2], m[1, 2]),
-                                   motion.confidence, motion.flag, float(similarity.mean()), scene)
+                                   motion.confidence, motion.flag, mean_similarity, scene)
+        sharpness = laplacian_variance(gray)
+        self._records.add_sharpness(sharpness)
+        self._sharpness.append(sharpness)
+        self._scenes.append(scene)
+        contrast = float(cv2.meanStdDev(gray)[1][0, 0]) / 255.0
+        scene_step = 1.0 if self._previous_scene is None else float(
+            np.minimum(scene, self._previous_scene).sum(-1).mean())
+        self._previous_scene = scene
 
         events = []
         for _, accumulated in self._stack.push(similarity, motion.matrix, motion.ok):
-            events += self._push_consistency(float(accumulated.mean()))
+            self._waiting.append(float(accumulated.mean()))
+        events += self._push_labels(self._labeller.push(contrast, mean_similarity, scene_step))
         closure = self._scene.update(index, scene)
         if closure is not None:
             events.append(KeyShotEvent("revisit", index, loop_closure=closure))
         return sorted(events, key=lambda e: e.index)
 
-    def _push_consistency(self, value: float) -> list[KeyShotEvent]:
-        events = self._segmenter.push(value)
-        self._records.add_consistency(value)
+    def _push_labels(self, labels: list[str]) -> list[KeyShotEvent]:
+        """Record the newly final frame labels and hand every consistency value whose label is known to the
+        segmenter, in frame order."""
+        for kind in labels:
+            self._records.add_kind(kind)
+            self._kinds.append(kind)
+        events = []
+        while self._waiting and self._kinds:
+            value = self._waiting.popleft()
+            events += self._segmenter.push(value, self._kinds.popleft(), self._sharpness.popleft(),
+                                           self._scenes.popleft() if self.config.adaptive else None)
+            self._records.add_consistency(value)
         return events
 
     def finish(self) -> list[KeyShotEvent]:
@@ -385,9 +441,9 @@ class KeyShotPipeline:
         if self._finished:
             return []
         self._finished = True
-        events = []
         for _, accumulated in self._stack.finish():
-            events += self._push_consistency(float(accumulated.mean()))
+            self._waiting.append(float(accumulated.mean()))
+        events = self._push_labels(self._labeller.finish())
         events += self._segmenter.finish()
         return sorted((self._event(e) for e in events), key=lambda e: e.index)
 
@@ -425,7 +481,8 @@ class KeyShotPipeline:
             similarity_matrix=self._spread(matrix.T).T,
             scene_similarity=self._spread(scene.scene_similarity()),
             key_model_frames=np.asarray(self.key_model_frames, dtype=np.int64),
-            parameters=self.parameters())
+            parameters=self.parameters(),
+            sharpness=self._spread(relative_sharpness(records.sharpness.array())))
 
     def _scene_shape(self) -> tuple[int, int, int]:
         columns, rows = self.config.scene_grid
@@ -439,7 +496,8 @@ class KeyShotPipeline:
                 "analysis_fps": self.analysis_fps, "delta_frames": self._delta,
                 "sigma_frames": self._sigma, "latency_frames": self.latency,
                 "alpha_per_frame": self.config.alpha_at(self.analysis_fps),
-                "segment": {k: getattr(params, k) for k in params.__dataclass_fields__}}
+                "segment": {k: getattr(params, k) for k in params.__dataclass_fields__},
+                "transitions": to_dict(transition_params(self.config, self.analysis_fps))}
 
 
 def pipeline_for(source=None, config: KeyShotConfig | None = None) -> KeyShotPipeline:

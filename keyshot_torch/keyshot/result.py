@@ -12,13 +12,25 @@ from typing import Literal
 import numpy as np
 
 
+SEGMENT_KINDS = ("view", "blank")
+"""A ``view`` segment is a consistent view with a key-shot; a ``blank`` one is a stretch of near-uniform frames (black,
+a covered lens) with the fades into and out of it: it has no key-shot and no key-frame."""
+
+
 @dataclass(frozen=True)
 class Segment:
-    """Frames ``start..end`` (inclusive) of one consistent segment and its key-shot frame."""
+    """Frames ``start..end`` (inclusive) of one segment and its key-shot frame.
+
+    Attributes:
+        kind: ``"view"`` or ``"blank"`` (:data:`SEGMENT_KINDS`); a blank segment's ``keyshot`` is None.
+        cut: the segment starts at a cut (a collapse of frame-to-frame similarity between two steady views).
+    """
 
     start: int
     end: int
-    keyshot: int
+    keyshot: int | None
+    kind: str = "view"
+    cut: bool = False
 
 
 @dataclass(frozen=True)
@@ -58,7 +70,9 @@ class KeyShotResult:
         grid of the frame-to-frame cell similarity; consistency: ``(N,)``; similarity_matrix: ``(K, N)``
         key-frames x frames appearance similarity; scene_similarity: ``(N, M)`` scene-model similarity of each
         frame to the M key models (NaN before a key model exists); key_model_frames: ``(M,)`` the frame each
-        key model was stored at.
+        key model was stored at; sharpness: ``(N,)`` the relative sharpness of every analysed frame (its variance
+        of the Laplacian over the video's median, :func:`~keyshot_torch.appearance.sharpness.relative_sharpness`),
+        interpolated between analysed frames; None when not measured.
     """
 
     fps: float
@@ -75,6 +89,7 @@ class KeyShotResult:
     scene_similarity: np.ndarray
     key_model_frames: np.ndarray
     parameters: dict = field(default_factory=dict)
+    sharpness: np.ndarray | None = None
 
     @property
     def frames(self) -> int:
@@ -82,7 +97,18 @@ class KeyShotResult:
 
     @property
     def keyshots(self) -> tuple[int, ...]:
-        return tuple(s.keyshot for s in self.segments)
+        """The key-shot of every view segment (blank segments have none)."""
+        return tuple(s.keyshot for s in self.segments if s.keyshot is not None)
+
+    @property
+    def cuts(self) -> tuple[int, ...]:
+        """The first frame of every segment that starts at a cut."""
+        return tuple(s.start for s in self.segments if s.cut)
+
+    @property
+    def blank_stretches(self) -> tuple[tuple[int, int], ...]:
+        """``(start, end)`` (inclusive) of every blank segment."""
+        return tuple((s.start, s.end) for s in self.segments if s.kind == "blank")
 
     def segment_of(self) -> np.ndarray:
         """``(N,)`` segment index of every frame."""

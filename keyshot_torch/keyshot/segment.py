@@ -39,12 +39,14 @@ mean, over the cells of a grid, of the histogram intersection of their (unwarped
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import InputError, ShapeError
 from .result import KeyShotEvent, Segment
+from .transitions import FRAME_KINDS, is_view
 
 
 @dataclass(frozen=True)
@@ -61,10 +63,42 @@ class SegmentParams:
     seed: int
     boundary_depth_both: float | None = None
     boundary_floor: float | None = None
+    adaptive: bool = False
+    prominence: float = 0.4
+    prominence_both: float = 0.1
+    view_slope: float = 1.6
+    view_knee: float = 0.3
+    noise_factor: float = 3.0
+    min_depth: float = 0.05
+    min_range: float = 0.3
+    range_window: int = 600
+    sharp_window: int = 0
+    keyshot_sharpness: float = 0.0
 
     @property
     def boundary_lookahead(self) -> int:
         return self.boundary_window * (1 if self.boundary_floor is None else 2)
+
+    def passes(self, deeper: float, shallower: float, scale: float, noise: float, views_similarity) -> bool:
+        """Whether a minimum whose sides lie ``deeper`` and ``shallower`` above it is a boundary.
+
+        Fixed rule (not ``adaptive``): ``deeper >= boundary_depth`` and ``shallower >= boundary_depth_both``.
+        Adaptive: every depth is a fraction of the curve's range ``scale`` (taken as at least ``min_range``: in
+        its first seconds a video has not shown its range yet) and at least ``noise_factor`` times its
+        ``noise`` and ``min_depth``: ``deeper >= prominence`` and ``shallower >= prominence_both +
+        view_slope * max(0, s - view_knee)``, with ``s = views_similarity()`` the scene-histogram similarity
+        of the views at the two sides' highest points. A turn out of one view into another changes what is
+        seen, and its shallow side (towards a short walk) may be small; a dip inside an orbit of one item comes
+        back to much the same picture, and must be much deeper on both sides to count."""
+        if not self.adaptive:
+            both = self.boundary_depth if self.boundary_depth_both is None else self.boundary_depth_both
+            return deeper >= self.boundary_depth and shallower >= both
+        least = max(self.noise_factor * noise, self.min_depth)
+        scale = max(scale, self.min_range)
+        if deeper < max(self.prominence * scale, least) or shallower < max(self.prominence_both * scale, least):
+            return False
+        needed = self.prominence_both + self.view_slope * max(0.0, views_similarity() - self.view_knee)
+        return shallower >= needed * scale
 
     def __post_init__(self):
         if self.boundary_window < 1 or self.peak_window < 1:
@@ -82,6 +116,13 @@ class SegmentParams:
             raise InputError("SegmentParams: smoothing sigmas must be >= 0")
         if self.max_gap is not None and self.max_gap < 1:
             raise InputError(f"SegmentParams.max_gap: expected None or >= 1 frame, got {self.max_gap}")
+        if not (self.prominence > 0 and self.prominence_both > 0 and self.view_slope >= 0 and self.noise_factor >= 0
+                and 0 <= self.min_depth < 1 and 0 <= self.min_range <= 1 and self.range_window >= 1 and 0 <= self.view_knee <= 1):
+            raise InputError("SegmentParams: expected prominence, prominence_both > 0, view_slope >= 0, "
+                             "noise_factor >= 0, 0 <= min_depth < 1, range_window >= 1, view_knee in [0, 1]")
+        if not 0 <= self.sharp_window <= self.peak_window or not 0 <= self.keyshot_sharpness <= 1:
+            raise InputError(f"SegmentParams: expected 0 <= sharp_window <= peak_window ({self.peak_window}) and "
+                             f"keyshot_sharpness in [0, 1], got {self.sharp_window} and {self.keyshot_sharpness}")
 
 
 def _radius(sigma: float) -> int:
@@ -187,10 +228,16 @@ class StreamingSegmenter:
 
     def __init__(self, params: SegmentParams, keep_history: bool = True):
         self.params = params
-        self.latency = params.peak_window + max(_radius(params.peak_sigma),
-                                                params.boundary_lookahead + _radius(params.boundary_sigma))
+        self.latency = params.peak_window + params.sharp_window + max(
+            _radius(params.peak_sigma), params.boundary_lookahead + _radius(params.boundary_sigma))
         self.keep_history = keep_history
         self.consistency: list[float] | History = [] if keep_history else History()
+        self.kinds: list[str] | History = [] if keep_history else History()
+        self.sharpness: list[float] | History = [] if keep_history else History()
+        self.histograms: list | History = [] if keep_history else History()  # scene histograms (or None)
+        self._segment_view_hist = None
+        self._range = deque(maxlen=params.range_window)  # recent smoothed consistency of view frames
+        self._range_next = 0  # the next frame whose smoothed value enters self._range
         self._y = _Smoother(params.boundary_sigma, self.consistency)
         self._z = _Smoother(params.peak_sigma, self.consistency)
         if not keep_history:
@@ -206,21 +253,33 @@ class StreamingSegmenter:
         # key-frame decisions
         self._next_d = 0
         self._segment_index = 0  # index in self.boundaries of the segment being decided
-        self._segment_keyframes: list[tuple[int, float]] = []  # (frame, consistency) of its key-frames
+        self._segment_keyframes: list[tuple[int, float, float]] = []  # (frame, consistency, sharpness)
         self._due: int | None = None
+        self._segment_view, self._segment_cut = True, False
 
     @property
     def decided(self) -> int:
         """Frames ``0..decided-1`` have their final key-frame decision."""
         return self._next_d
 
-    def push(self, value: float) -> list[KeyShotEvent]:
+    def push(self, value: float, kind: str = "view", sharpness: float = 1.0,
+             histograms: np.ndarray | None = None) -> list[KeyShotEvent]:
+        """Take the next frame's consistency, its kind (:data:`~keyshot_torch.keyshot.transitions.FRAME_KINDS`:
+        a ``cut`` starts a segment, ``blank`` and ``fade`` frames form blank segments), its sharpness (any
+        scale, compared within a segment only) and its scene histograms ``(rows, columns, bins)``, each cell
+        summing to 1 (the adaptive rule compares the views at a dip's two sides; None: never compared)."""
         if self._finished:
             raise InputError("StreamingSegmenter.push: the segmenter was finished; create a new one")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ShapeError(f"StreamingSegmenter.push: consistency of frame {len(self.consistency)} is {value}")
+        value, sharpness = float(value), float(sharpness)
+        if not (math.isfinite(value) and math.isfinite(sharpness)):
+            raise ShapeError(f"StreamingSegmenter.push: frame {len(self.consistency)}: consistency {value} and "
+                             f"sharpness {sharpness} must be finite")
+        if kind not in FRAME_KINDS:
+            raise InputError(f"StreamingSegmenter.push: kind: expected one of {', '.join(FRAME_KINDS)}, got {kind!r}")
         self.consistency.append(value)
+        self.kinds.append(kind)
+        self.sharpness.append(sharpness)
+        self.histograms.append(histograms)
         return self._advance()
 
     def finish(self) -> list[KeyShotEvent]:
@@ -245,42 +304,94 @@ class StreamingSegmenter:
     @property
     def held(self) -> int:
         """Values held in memory: the consistency and its two smoothed copies."""
-        return sum(len(h) - getattr(h, "start", 0) for h in (self.consistency, self._y.out, self._z.out))
+        return sum(len(h) - getattr(h, "start", 0) for h in (self.consistency, self.kinds, self.sharpness,
+                                                             self.histograms, self._y.out, self._z.out)) + len(
+            self._range)
 
     def _drop_history(self) -> None:
         """Drop the values before the earliest one a later decision or smoothing step reads."""
         params = self.params
         keep = min(self._next_m - params.boundary_window, self._next_d - params.peak_window,
                    len(self._y.out) - self._y.radius, len(self._z.out) - self._z.radius)
+        keep -= self.params.sharp_window + 1
         if keep - self.consistency.start >= self.DROP_EVERY:
-            for history in (self.consistency, self._y.out, self._z.out):
+            for history in (self.consistency, self.kinds, self.sharpness, self.histograms, self._y.out, self._z.out):
                 history.drop_before(keep)
+
+    def _forced(self, m: int) -> bool:
+        """Frame m starts a segment whatever the consistency says: a cut, or the edge of a blank stretch."""
+        kinds = self.kinds
+        return kinds[m] == "cut" or is_view(kinds[m]) != is_view(kinds[m - 1])
+
+    def _feed_range(self, upto: int) -> None:
+        y, kinds = self._y.out, self.kinds
+        while self._range_next <= min(upto, len(y) - 1):
+            if is_view(kinds[self._range_next]):
+                self._range.append(y[self._range_next])
+            self._range_next += 1
+
+    def _scale_noise(self) -> tuple[float, float]:
+        """The robust range (5th to 95th percentile) and noise (scaled median absolute step) of the smoothed
+        consistency of the view frames among the last ``range_window`` up to the boundary look-ahead."""
+        if len(self._range) < 3:
+            return 0.0, 0.0
+        values = np.fromiter(self._range, np.float64, len(self._range))
+        low, high = np.percentile(values, (5.0, 95.0))
+        return float(high - low), float(1.4826 / math.sqrt(2.0) * np.median(np.abs(np.diff(values))))
+
+    @staticmethod
+    def _views_similarity(a, b) -> float:
+        """Mean cell histogram intersection of two frames' scene histograms (0 when either is unknown: a
+        segmenter fed no histograms takes every dip for a change of view)."""
+        if a is None or b is None:
+            return 0.0
+        return float(np.minimum(a, b).sum(-1).mean())
 
     def _decide_boundaries(self) -> None:
         y = self._y.out
-        window, depth = self.params.boundary_window, self.params.boundary_depth
-        both = depth if self.params.boundary_depth_both is None else self.params.boundary_depth_both
+        window = self.params.boundary_window
         floor, lookahead = self.params.boundary_floor, self.params.boundary_lookahead
         while self._next_m + window < len(y) and (self._finished or self._next_m + lookahead < len(y)):
             m = self._next_m
-            self._segment_max = max(self._segment_max, y[m - 1])  # over the segment's frames before m
-            before = y[max(0, m - window):m]
-            after = y[m + 1:m + window + 1]
+            self._next_m += 1
+            self._feed_range(m + lookahead)
+            if self._forced(m):
+                self.boundaries.append(m)
+                self._segment_max = -math.inf
+                continue
+            if not is_view(self.kinds[m]):
+                continue
+            if y[m - 1] > self._segment_max:  # the segment's highest point before m, and its view
+                self._segment_max, self._segment_view_hist = y[m - 1], self.histograms[m - 1]
+            limit = min(len(y), m + lookahead + 1)  # the next forced boundary bounds what m looks at
+            for u in range(m + 1, limit):
+                if self._forced(u):
+                    limit = u
+                    break
+            if limit <= m + window or m - self.boundaries[-1] <= window:
+                continue  # too close to a boundary: the segment between would be too short
+            if y[m] >= min(y[max(0, m - window):m]) or y[m] > min(y[m + 1:m + window + 1]):
+                continue  # not the lowest within +-window
             floor_end = m
-            while (floor is not None and floor_end - m < window and floor_end + 1 < len(y)
+            while (floor is not None and floor_end - m < window and floor_end + 1 < limit
                    and y[floor_end + 1] <= y[m] + floor):
                 floor_end += 1
             if floor_end - m < window // 2:  # a dip, not a floor
                 floor_end = m
-            rise = y[m + 1:floor_end + window + 1]
-            sides = sorted((self._segment_max - y[m], max(rise) - y[m]))
-            if (m - self.boundaries[-1] > window and y[m] < min(before) and y[m] <= min(after)
-                    and sides[1] >= depth and sides[0] >= both):
+            rise = y[m + 1:min(limit, floor_end + window + 1)]
+            peak_after = m + 1 + int(np.argmax(rise))
+            sides = sorted((self._segment_max - y[m], y[peak_after] - y[m]))
+            if self.params.passes(sides[1], sides[0], *self._scale_noise(),
+                                  lambda: self._views_similarity(self._segment_view_hist,
+                                                                 self.histograms[peak_after])):
                 self.boundaries.append(m)
                 self._segment_max = -math.inf
-            self._next_m += 1
         if self._finished:  # a minimum without its full look-ahead would leave too short a segment
-            self._next_m = len(y)
+            while self._next_m < len(y):
+                m = self._next_m
+                self._next_m += 1
+                if self._forced(m):
+                    self.boundaries.append(m)
 
     def _keyframe_decidable(self, d: int) -> bool:
         n = len(self.consistency)
@@ -300,41 +411,74 @@ class StreamingSegmenter:
         gap = self.params.max_gap
         return None if gap is None else int(self._rng.integers(math.ceil(gap / 2), gap + 1))
 
+    def _sharpest_near(self, d: int, start: int, end: int) -> int:
+        """The sharpest frame within ``sharp_window`` of ``d`` in its segment, after the last key-frame (``d`` on
+        ties)."""
+        window = self.params.sharp_window
+        lo = max(start, d - window, self.keyframes[-1] + 1 if self.keyframes else 0)
+        hi = min(end, d + window + 1)
+        best = d
+        for u in range(lo, hi):
+            if self.sharpness[u] > self.sharpness[best]:
+                best = u
+        return best
+
+    def _keyshot(self) -> int:
+        """The segment's key-shot: its key-frame of highest consistency among those at least ``keyshot_sharpness``
+        times as sharp as the segment's sharpest key-frame (the first on ties)."""
+        sharpest = max(sharp for _, _, sharp in self._segment_keyframes)
+        candidates = [(f, c) for f, c, sharp in self._segment_keyframes
+                      if sharp >= self.params.keyshot_sharpness * sharpest]
+        return max(candidates, key=lambda fc: (fc[1], -fc[0]))[0]
+
     def _decide_keyframe(self, d: int) -> list[KeyShotEvent]:
         z, window = self._z.out, self.params.peak_window
         start, end = self.boundaries[self._segment_index], self._segment_end()
-        if d == start:
+        if d == start:  # a segment is all view frames or all blank ones
+            self._segment_view, self._segment_cut = is_view(self.kinds[d]), d > 0 and self.kinds[d] == "cut"
             self._segment_keyframes = []
             gap = self._draw_gap()
             self._due = None if gap is None else start + gap
-        before = z[max(start, d - window):d]
-        after = z[d + 1:min(end, d + window + 1)]
-        peak = (not before or z[d] > max(before)) and (not after or z[d] >= max(after))
-        rising = bool(after) and max(after) > z[d]  # a peak is coming: an intermediate key-frame waits
-        events = []
-        if peak or (self._due is not None and d >= self._due and not rising):
-            self.keyframes.append(d)
-            self._segment_keyframes.append((d, self.consistency[d]))
-            gap = self._draw_gap()
-            self._due = None if gap is None else d + gap
-            events.append(KeyShotEvent("keyframe", d))
+        events, view = [], self._segment_view
+        if view:
+            before = z[max(start, d - window):d]
+            after = z[d + 1:min(end, d + window + 1)]
+            peak = (not before or z[d] > max(before)) and (not after or z[d] >= max(after))
+            rising = bool(after) and max(after) > z[d]  # a peak is coming: an intermediate key-frame waits
+            if peak or (self._due is not None and d >= self._due and not rising):
+                frame = self._sharpest_near(d, start, end) if self.params.sharp_window else d
+                self.keyframes.append(frame)
+                self._segment_keyframes.append((frame, self.consistency[frame], self.sharpness[frame]))
+                gap = self._draw_gap()
+                self._due = None if gap is None else frame + gap
+                events.append(KeyShotEvent("keyframe", frame))
         if d + 1 == end and (end < len(self.consistency) or self._finished):
-            keyshot = max(self._segment_keyframes, key=lambda kc: (kc[1], -kc[0]))[0]
-            segment = Segment(start, d, keyshot)
+            if view:
+                segment = Segment(start, d, self._keyshot(), cut=self._segment_cut)
+            else:
+                segment = Segment(start, d, None, kind="blank")
             self.segments.append(segment)
             events.append(KeyShotEvent("segment", d, segment=segment))
             self._segment_index += 1
         return events
 
 
-def segment_consistency(consistency: np.ndarray, params: SegmentParams) -> tuple[list[Segment], list[int]]:
-    """Batch form of :class:`StreamingSegmenter`: ``(segments, keyframes)`` of a whole curve.
+def segment_consistency(consistency: np.ndarray, params: SegmentParams, kinds=None,
+                        sharpness=None) -> tuple[list[Segment], list[int]]:
+    """Batch form of :class:`StreamingSegmenter`: ``(segments, keyframes)`` of a whole curve, with optional
+    per-frame kinds and sharpness (default: every frame a ``view``, all equally sharp).
 
-    Shape: consistency ``(N,)``.
+    Shape: consistency, kinds, sharpness ``(N,)``.
     """
     segmenter = StreamingSegmenter(params)
-    for value in np.asarray(consistency, dtype=np.float64).ravel():
-        segmenter.push(value)
+    consistency = np.asarray(consistency, dtype=np.float64).ravel()
+    kinds = ["view"] * len(consistency) if kinds is None else list(kinds)
+    sharpness = np.ones(len(consistency)) if sharpness is None else np.asarray(sharpness, dtype=np.float64).ravel()
+    if len(kinds) != len(consistency) or len(sharpness) != len(consistency):
+        raise ShapeError(f"segment_consistency: expected kinds and sharpness of the consistency's length "
+                         f"{len(consistency)}, got {len(kinds)} and {len(sharpness)}")
+    for value, kind, sharp in zip(consistency, kinds, sharpness):
+        segmenter.push(value, kind, sharp)
     segmenter.finish()
     return segmenter.segments, segmenter.keyframes
 

@@ -11,7 +11,7 @@ video`` spills into its run folder's staging). Either way the columns read back 
 
 Files (raw native-endian arrays, no header): ``t_ns.i8``, ``motion.f8`` (4 per analysed frame), ``confidence.f8``,
 ``flag.i2`` (0: no flag, else 1 + the index in :attr:`FrameRecords.flag_names`), ``mean_similarity.f8``,
-``consistency.f8``, ``histograms.f2``, and the scene rows' values ``scene_rows.f4`` with their lengths
+``consistency.f8``, ``histograms.f2``, ``sharpness.f8`` (variance of the Laplacian), ``kind.i1`` (the frame kinds), and the scene rows' values ``scene_rows.f4`` with their lengths
 ``scene_rows.i4``.
 """
 from __future__ import annotations
@@ -24,6 +24,7 @@ from typing import Iterator
 import numpy as np
 
 from ..errors import InputError
+from .transitions import FRAME_KINDS
 
 BLOCK = 256
 """Records buffered in memory per column before a spilled column appends them to its file."""
@@ -170,7 +171,7 @@ class FrameRecords:
 
     FILES = {"t_ns": "t_ns.i8", "motion": "motion.f8", "confidence": "confidence.f8", "flag": "flag.i2",
              "mean_similarity": "mean_similarity.f8", "consistency": "consistency.f8",
-             "histograms": "histograms.f2"}
+             "histograms": "histograms.f2", "sharpness": "sharpness.f8", "kind": "kind.i1"}
 
     def __init__(self, histogram_shape: tuple[int, int, int]):
         self.t_ns = Column(np.int64)
@@ -180,6 +181,8 @@ class FrameRecords:
         self.mean_similarity = Column(np.float64)
         self.consistency = Column(np.float64)
         self.histograms = Column(np.float16, tuple(histogram_shape))
+        self.sharpness = Column(np.float64)
+        self.kind = Column(np.int8)
         self.scene_rows = SceneRows()
         self.flag_names: list[str] = []
         self.last_t_ns: int | None = None
@@ -231,6 +234,18 @@ class FrameRecords:
 
     def add_consistency(self, value: float) -> None:
         self.consistency.append(value)
+
+    def add_sharpness(self, value: float) -> None:
+        self.sharpness.append(value)
+
+    def add_kind(self, kind: str) -> None:
+        """An analysed frame's kind (its index in :data:`~keyshot_torch.keyshot.transitions.FRAME_KINDS`), in frame
+        order once its label is final."""
+        self.kind.append(FRAME_KINDS.index(kind))
+
+    def kinds(self) -> tuple[str, ...]:
+        """Every labelled analysed frame's kind."""
+        return tuple(FRAME_KINDS[code] for code in self.kind.array().tolist())
 
     def flags(self) -> tuple[str | None, ...]:
         """Every analysed frame's motion flag."""

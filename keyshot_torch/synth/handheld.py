@@ -9,6 +9,8 @@ steps ``"kind:item:seconds"``:
 * ``transit``: walk to where the next step starts, looking ahead and slightly up at the walls (so no item
   sits in the middle of the view); item ``-``;
 * ``pan``: stand and turn (across the item, or 90 degrees when the item is ``-``);
+* ``hold``: stand still and look at the item (or on, where the camera was looking, with ``-``): only the hand
+  shake moves the view;
 * ``revisit``: orbit an item seen in an earlier step again, on nearly the same arc.
 
 Every step starts and ends at rest (eased progress) and the view turns smoothly (1.5 s) into each new step;
@@ -35,7 +37,7 @@ from .trajectory import ContinuousTrajectory, cut_labels
 
 __all__ = ["ItemLike", "Step", "cut_labels", "default_script", "handheld_investigation", "parse_script"]
 
-KINDS = ("orbit", "pan", "approach", "transit", "revisit")
+KINDS = ("orbit", "pan", "approach", "transit", "revisit", "hold")
 WALL_CLEARANCE_M = 0.3
 ITEM_CLEARANCE_M = 0.5
 PLAN_MARGIN_M = 0.05  # on top of both clearances, for the shake and the spline fit
@@ -352,6 +354,14 @@ class _Planner:
                 return np.c_[arc.centre_xy + arc.radius * np.c_[np.cos(angles), np.sin(angles)], np.full(len(s), h)]
 
             return _Segment(step, position, lambda s, P: arc.target_xyz - P)
+
+        if step.kind == "hold":
+            position = lambda s: np.tile(np.r_[here, h], (len(s), 1))  # noqa: E731
+            if step.item is not None:
+                target = np.asarray(self.items[step.item].center_xyz, float)
+                return _Segment(step, position, lambda s, P: target - P)
+            yaw0, pitch0 = (float(v) for v in _yaw_pitch(forward))
+            return _Segment(step, position, lambda s, P: _direction(np.full(len(s), yaw0), np.full(len(s), pitch0)))
 
         if step.kind == "pan":
             yaw0 = float(_yaw_pitch(forward)[0])

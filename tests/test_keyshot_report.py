@@ -68,14 +68,14 @@ def test_run_folder_round_trip_is_exact(tmp_path):
     assert run.source == {"format": "video"}
     assert run.keyshot_images == {0: tmp_path / "keyshots" / "segment_000_frame_00006.jpg"}
     document = json.loads((tmp_path / "keyshots.json").read_text())
-    assert document["segments"][1] == {"start": 15, "end": 29, "keyshot": 22}
+    assert document["segments"][1] == {"start": 15, "end": 29, "keyshot": 22, "kind": "view", "cut": False}
     assert document["keyshots"] == [6, 22, 35]
     assert document["loop_closures"] == [{"frame": 36, "matched_frame": 5, "similarity": 0.93}]
     assert len(document["consistency"]) == 40
     header, *rows = (tmp_path / "frames.csv").read_text().splitlines()
     assert tuple(header.split(",")) == FRAME_COLUMNS
     assert rows[22].split(",")[9:12] == ["1", "1", "1"]  # segment 1, key-shot, key-frame
-    assert rows[7].endswith(",blank")
+    assert rows[7].endswith(",blank,")  # the motion flag; this hand-made result has no sharpness
     assert not list(tmp_path.glob("*.tmp-*"))
 
 

@@ -81,8 +81,11 @@ def test_spilled_pipeline_holds_a_bounded_number_of_records(runs):
     (_, _, held, _), (pipeline, _, spilled_held, _), folder = runs
     assert held[-1] >= 8 * FRAMES  # in memory: every record (7 columns and the scene rows)
     # spilled: at most a block per column and of scene rows, and the segmenter's recent values
-    bound = 8 * SMALL_BLOCK + 3 * (SMALL_DROP + 2 * pipeline._segmenter.latency)
-    assert max(spilled_held) <= bound < held[-1] / 4
+    # (10 columns and the scene rows; six segmenter histories and its window of recent values for the range)
+    segmenter = pipeline._segmenter
+    per_frame_bound = 10 * SMALL_BLOCK + 6 * (SMALL_DROP + 2 * segmenter.latency)
+    assert max(spilled_held) <= per_frame_bound + segmenter.params.range_window  # the range: a fixed 60 s
+    assert per_frame_bound < held[-1] / 4
     sizes = {p.name: p.stat().st_size for p in folder.iterdir()}
     assert sizes["t_ns.i8"] == 8 * FRAMES and sizes["histograms.f2"] == FRAMES * 6 * 6 * 16 * 2
 

@@ -332,6 +332,8 @@ class CaptureSession:
         events: list[CaptureEvent] = []
         for e in keyshot_events:
             index, t_ns = self._frames[e.index]
+            if e.kind == "segment" and e.segment.keyshot is None:
+                continue  # a blank stretch: no key-shot
             if e.kind == "segment":
                 self.counts["keyshots"] += 1
                 keyshot_index, keyshot_t_ns = self._frames[e.segment.keyshot]

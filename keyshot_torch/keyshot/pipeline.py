@@ -269,7 +269,8 @@ class KeyShotPipeline:
     def _segment(self, segment: Segment) -> Segment:
         """A segment of analysed frames as stream positions: it runs to the frame before the next one's start."""
         end = min(self._frame(segment.end + 1) - 1, self.frames - 1)
-        return Segment(self._frame(segment.start), end, self._frame(segment.keyshot))
+        keyshot = None if segment.keyshot is None else self._frame(segment.keyshot)
+        return Segment(self._frame(segment.start), end, keyshot, segment.kind, segment.cut)
 
     def _closure(self, closure: LoopClosure) -> LoopClosure:
         return LoopClosure(self._frame(closure.frame), self._frame(closure.matched_frame), closure.similarity)

@@ -51,8 +51,10 @@ def plot_consistency(result: KeyShotResult, path: str | Path, true_boundaries=No
             label="frame-to-frame similarity")
     ax.plot(frames, consistency, color="tab:blue", lw=1.4, label="consistency")
     for i, segment in enumerate(result.segments[1:]):
-        ax.axvline(segment.start - 0.5, color="tab:red", lw=0.9, alpha=0.7,
-                   label="segment boundary" if i == 0 else None)
+        ax.axvline(segment.start - 0.5, color="tab:red", lw=2.0 if segment.cut else 0.9, alpha=0.7,
+                   ls="--" if segment.cut else "-", label="segment boundary" if i == 0 else None)
+    for i, (start, end) in enumerate(result.blank_stretches):
+        ax.axvspan(start - 0.5, end + 0.5, color="0.2", alpha=0.25, lw=0, label="blank stretch" if i == 0 else None)
     for i, frame in enumerate(true_boundaries or ()):
         ax.axvline(frame - 0.5, color="tab:green", lw=1.0, ls=":", label="labelled boundary" if i == 0 else None)
     keyframes = np.asarray([k for k in result.keyframes if 0 <= k < result.frames], dtype=int)

@@ -24,6 +24,8 @@ img.plot { width: 100%; border: 1px solid #eee; }
 .card { border: 1px solid #ddd; border-radius: 4px; padding: 0.4em; font-size: 0.85em; }
 .card img { width: 100%; display: block; }
 .missing { color: #a00; font-style: italic; }
+.cut { color: #a40; font-weight: bold; } .blank { background: #eee; }
+.blankbox { background: #111; color: #ddd; text-align: center; padding: 2.5em 0; margin: 0 0 0.3em 0; }
 table.closures td, table.closures th { padding: 0.3em 0.8em; text-align: left; vertical-align: top; }
 table.closures img { width: 200px; display: block; }
 pre { background: #f6f6f6; padding: 0.6em; overflow-x: auto; font-size: 0.8em; }
@@ -60,8 +62,16 @@ def _contact_sheet(result: KeyShotResult, keyshot_images: dict[int, str]) -> str
     cards = []
     for i, segment in enumerate(result.segments):
         seconds = (segment.end - segment.start + 1) / result.fps if result.fps > 0 else 0.0
-        caption = (f"<b>segment {i}</b>: frames {segment.start}&ndash;{segment.end} ({seconds:.1f} s)<br>"
-                   f"key-shot: frame {segment.keyshot}")
+        caption = f"<b>segment {i}</b>: frames {segment.start}&ndash;{segment.end} ({seconds:.1f} s)"
+        if segment.cut:
+            caption += ' <span class="cut">after a cut</span>'
+        if segment.kind == "blank":
+            cards.append(f'<div class="card blank"><p class="blankbox">blank stretch</p>{caption}<br>'
+                         "near-uniform frames (black, covered lens) and their fades: no key-shot</div>")
+            continue
+        caption += f"<br>key-shot: frame {segment.keyshot}"
+        if result.sharpness is not None and 0 <= segment.keyshot < len(result.sharpness):
+            caption += f", sharpness {float(result.sharpness[segment.keyshot]):.2f} x the video's median"
         cards.append(f'<div class="card">{_image(keyshot_images.get(i), f"key-shot of segment {i}")}'
                      f"{caption}</div>")
     return '<div class="sheet">' + "".join(cards) + "</div>"

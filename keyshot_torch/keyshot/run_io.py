@@ -3,12 +3,17 @@
 
 * ``keyshots.json``: ``format``, ``version``, ``input`` (absolute path), ``source`` (the source's summary),
   ``fps``, ``frames``, ``frames_read`` (the frames the pass got, = ``frames``), ``frames_declared`` (what the
-  source states: a video container's count), ``truncated`` (fewer read than declared), ``parameters``, ``segments`` [{``start``, ``end`` (inclusive), ``keyshot``, and
-  ``image`` (path of the key-shot image inside the run folder) when written}], ``keyshots``, ``keyframes``,
+  source states: a video container's count), ``truncated`` (fewer read than declared), ``parameters``, ``segments`` [{``start``, ``end`` (inclusive), ``keyshot`` (null for a blank
+  segment), ``kind`` (``view`` or ``blank``: near-uniform frames and the fades around them), ``cut`` (the segment
+  starts at a cut), and ``image`` (path of the key-shot image inside the run folder) when written}], ``keyshots``,
+  ``cuts`` (first frames of the segments that start at a cut), ``blank_stretches`` ([start, end] of every blank
+  segment), ``keyframes``,
   ``loop_closures`` [{``frame``, ``matched_frame``, ``similarity``}], ``key_model_frames`` and the per-frame
   ``consistency`` (NaN written as null).
 * ``frames.csv``: one row per frame, columns :data:`FRAME_COLUMNS` (floats written with Python's ``repr`` so
-  they read back bit for bit; ``motion_flag`` empty when the motion estimate has no flag).
+  they read back bit for bit; ``motion_flag`` empty when the motion estimate has no flag; ``sharpness`` the
+  relative sharpness, :attr:`KeyShotResult.sharpness`, empty when not measured; a run written before that
+  column reads back without it).
 * ``similarity.npz``: ``similarity_matrix`` ``(K, N)``, ``scene_similarity`` ``(N, M)``,
   ``key_model_frames`` ``(M,)``.
 
@@ -36,7 +41,9 @@ SIMILARITY_NPZ = "similarity.npz"
 RUN_FORMAT = "keyshot-run"
 RUN_VERSION = 1
 FRAME_COLUMNS = ("index", "t_ns", "a", "b", "tx", "ty", "confidence", "mean_similarity", "consistency",
-                 "segment", "is_keyshot", "is_keyframe", "motion_flag")
+                 "segment", "is_keyshot", "is_keyframe", "motion_flag", "sharpness")
+FRAME_COLUMNS_V1 = FRAME_COLUMNS[:-1]
+"""The columns of a run written before the sharpness column (read back with the sharpness unknown)."""
 _FLOAT_COLUMNS = ("a", "b", "tx", "ty", "confidence", "mean_similarity", "consistency")
 
 
@@ -96,7 +103,7 @@ def write_keyshot_run(result: KeyShotResult, out_dir: str | Path, *, input_path:
     keyshot_images = keyshot_images or {}
     segments = []
     for i, s in enumerate(result.segments):
-        entry = {"start": s.start, "end": s.end, "keyshot": s.keyshot}
+        entry = {"start": s.start, "end": s.end, "keyshot": s.keyshot, "kind": s.kind, "cut": s.cut}
         if i in keyshot_images:
             entry["image"] = str(keyshot_images[i])
         segments.append(entry)
@@ -111,6 +118,8 @@ def write_keyshot_run(result: KeyShotResult, out_dir: str | Path, *, input_path:
         "parameters": plain(result.parameters),
         "segments": segments,
         "keyshots": list(result.keyshots),
+        "cuts": list(result.cuts),
+        "blank_stretches": [list(b) for b in result.blank_stretches],
         "keyframes": [int(k) for k in result.keyframes],
         "loop_closures": [{"frame": c.frame, "matched_frame": c.matched_frame, "similarity": float(c.similarity)}
                           for c in result.loop_closures],
@@ -134,6 +143,8 @@ def _write_frames_csv(result: KeyShotResult, path: Path) -> None:
     segment_of = result.segment_of()
     keyshots, keyframes = set(result.keyshots), set(result.keyframes)
     motion = np.asarray(result.motion, dtype=float)
+    sharpness = (np.full(result.frames, np.nan) if result.sharpness is None
+                 else np.asarray(result.sharpness, dtype=float))
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(FRAME_COLUMNS)
@@ -141,7 +152,8 @@ def _write_frames_csv(result: KeyShotResult, path: Path) -> None:
             writer.writerow([i, int(result.t_ns[i]), *(_float_text(v) for v in motion[i]),
                              _float_text(result.motion_confidence[i]), _float_text(result.mean_similarity[i]),
                              _float_text(result.consistency[i]), int(segment_of[i]), int(i in keyshots),
-                             int(i in keyframes), result.motion_flags[i] or ""])
+                             int(i in keyframes), result.motion_flags[i] or "",
+                             "" if not np.isfinite(sharpness[i]) else _float_text(sharpness[i])])
 
 
 # ----------------------------------------------------------------------------------------- reading
@@ -159,14 +171,17 @@ def _read_frames_csv(path: Path, frames: int) -> dict:
     with open(path, newline="") as f:
         reader = csv.reader(f)
         header = next(reader, None)
-        if header is None or tuple(header) != FRAME_COLUMNS:
+        if header is None or tuple(header) not in (FRAME_COLUMNS, FRAME_COLUMNS_V1):
             raise FormatError(path, f"expected the header {','.join(FRAME_COLUMNS)}, got {header}", 1)
+        names = tuple(header)
         for line, row in enumerate(reader, start=2):
-            if len(row) != len(FRAME_COLUMNS):
-                raise FormatError(path, f"expected {len(FRAME_COLUMNS)} fields, got {len(row)}", line)
+            if len(row) != len(names):
+                raise FormatError(path, f"expected {len(names)} fields, got {len(row)}", line)
             try:
                 index = int(row[0])
-                values = dict(zip(FRAME_COLUMNS, row))
+                values = dict(zip(names, row))
+                sharp = values.get("sharpness", "")
+                columns["sharpness"].append(float(sharp) if sharp else math.nan)
                 columns["index"].append(index)
                 columns["t_ns"].append(int(values["t_ns"]))
                 for name in _FLOAT_COLUMNS:
@@ -201,7 +216,8 @@ def read_keyshot_run(run_dir: str | Path) -> KeyShotRun:
     if not isinstance(frames, int) or frames < 0:
         raise FormatError(json_path, f"'frames': expected a count >= 0, got {frames!r}")
     try:
-        segments = tuple(Segment(int(s["start"]), int(s["end"]), int(s["keyshot"]))
+        segments = tuple(Segment(int(s["start"]), int(s["end"]), None if s["keyshot"] is None else int(s["keyshot"]),
+                                 str(s.get("kind", "view")), bool(s.get("cut", False)))
                          for s in _need(document, "segments", json_path))
         closures = tuple(LoopClosure(int(c["frame"]), int(c["matched_frame"]), float(c["similarity"]))
                          for c in _need(document, "loop_closures", json_path))
@@ -233,6 +249,8 @@ def read_keyshot_run(run_dir: str | Path) -> KeyShotRun:
         scene_similarity=scene_similarity,
         key_model_frames=key_model_frames,
         parameters=document.get("parameters", {}),
+        sharpness=(None if np.isnan(columns["sharpness"]).all()
+                   else np.asarray(columns["sharpness"], dtype=float)),
     )
     images = {i: run_dir / s["image"] for i, s in enumerate(document["segments"]) if s.get("image")}
     return KeyShotRun(result, str(document.get("input", "")), document.get("source", {}), images)

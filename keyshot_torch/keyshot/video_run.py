@@ -98,8 +98,9 @@ class _Collector:
             path.write_bytes(jpeg)
             self.keyshot_files[frame] = path
 
-    def close_segment(self, start: int, end: int, keyshot: int) -> None:
-        self.keyshot(keyshot)
+    def close_segment(self, start: int, end: int, keyshot: int | None) -> None:
+        if keyshot is not None:  # a blank segment has none
+            self.keyshot(keyshot)
         for frame in [f for f in self.keyshot_files if start <= f <= end and f != keyshot]:
             self.keyshot_files.pop(frame).unlink()
 
@@ -182,10 +183,11 @@ def _finish_images(result: KeyShotResult, collector: _Collector) -> tuple[dict[i
     """Name the key-shot images per segment and gather the loop-closure thumbnails (paths relative)."""
     run_dir = collector.run_dir
     for segment in result.segments:  # events missed by the stream (e.g. emitted only by result())
-        collector.keyshot(segment.keyshot)
+        if segment.keyshot is not None:
+            collector.keyshot(segment.keyshot)
     keyshot_images: dict[int, str] = {}
     for i, segment in enumerate(result.segments):
-        source = collector.keyshot_files.get(segment.keyshot)
+        source = None if segment.keyshot is None else collector.keyshot_files.get(segment.keyshot)
         if source is None:
             continue
         name = Path(KEYSHOT_DIR) / f"segment_{i:03d}_frame_{segment.keyshot:05d}.jpg"

@@ -60,7 +60,7 @@ class KeyShotSelector(Selector):
         for event in events:
             if event.kind == "keyframe":
                 self._keyframes.add(event.index)
-            elif event.kind == "segment":
+            elif event.kind == "segment" and event.segment.keyshot is not None:
                 self._keyshots.add(event.segment.keyshot)
 
     def _emit(self, until: int) -> list[Decision]:

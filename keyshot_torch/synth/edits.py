@@ -89,6 +89,7 @@ def pan_frames(count: int, seed: int, size: tuple[int, int] = (160, 120), speed_
     low, high = np.percentile(texture, (1, 99))
     texture = np.clip((texture - low) / (high - low + 1e-9), 0, 1)
     tint = rng.uniform(0.4, 1.0, 3).astype(np.float32)
+    texture = texture ** rng.uniform(0.4, 2.5)  # each place its own brightness distribution
     texture = (texture * tint * 255).astype(np.uint8)
     return tuple(np.ascontiguousarray(texture[:, int(round(i * speed_px)):int(round(i * speed_px)) + width])
                  for i in range(count))

@@ -18,7 +18,8 @@ per-frame measures instead, with a short, fixed look-ahead, and labels every ana
   unwarped 6 x 6 scene histograms to the previous frame's is at most ``cut_scene``. That last test keeps
   out a single blurred or badly registered frame inside a steady view (in the room walk: 0.65-0.7, against
   0.18-0.38 between the last and first frames of any two real clips); a whip turn from one place to the next
-  passes it (0.34-0.46 in the room walk) and is cut, where the view changes anyway.
+  passes it (0.34-0.46 in the room walk) and is cut, where the view changes anyway. A collapse within
+  ``context`` frames after a cut belongs to that cut (an edit over two frames), not to a cut of its own.
 * ``"view"``: every other frame.
 
 Blank and fade frames are never key-shots or key-frames and form their own (blank) segment; a cut starts a new
@@ -146,7 +147,8 @@ class TransitionLabeller:
                     steady = [self._contrast[u - self._start] for u in other if not self._blank(u)]
                     if steady and contrast < params.fade_fraction * max(steady):
                         return "fade"
-        if params.cut_similarity is not None and t > 0 and is_view(self._labels[t - 1]):
+        recent = self._labels[max(0, t - params.context):t]
+        if params.cut_similarity is not None and t > 0 and is_view(recent[-1]) and "cut" not in recent:
             similarity = self._similarity[t - self._start]
             before = self._similarity[max(self._start, t - params.context) - self._start:t - self._start]
             after = self._similarity[t + 1 - self._start:min(count, t + params.context + 1) - self._start]

@@ -6,7 +6,8 @@ Steps (each writes one folder of ``out``; the page shows their pictures and tabl
    turn, then the first revisited.
 2. ``keyshot/``: the key-shot method on its cam0 (``keyshot video``: segments, key-shots, key-frames,
    revisits, ``report.html``) and ``score.txt``, its scores against the labels beside PySceneDetect and
-   uniform sampling (``keyshot score``).
+   uniform sampling (``keyshot score``); ``room_walk/``: the key-shot report of the first 14 s of a real walk
+   around a living room (``../shared/data/video``; skipped with a printed reason when absent).
 3. ``euroc/`` and ``odometry/``: a EuRoC-like stereo-inertial world flying 15 s of the real V1_01 trajectory, and the
    key-frame stereo odometry with the geometric selector and with ORB-SLAM3's rules (ATE, key-frames, time).
 4. ``policy/``: a short training of the learned policy with the geometric teacher
@@ -47,6 +48,8 @@ EUROC_FRAMES = 300
 EUROC_START_S = 5.0  # V1_01's drone hovers for its first seconds
 SELECTORS = ("geometric", "orbslam3")
 EUROC_TRAJECTORIES = ("MH_01_easy.txt", "V1_01_easy_original.txt")
+ROOM_WALK = PROJECT_ROOT / ".." / "shared" / "data" / "video" / "ridgesfm_room_walk_first_14s.mp4"
+"""The real walk whose key-shot report the demo adds (skipped with a note when ../shared/data is absent)."""
 
 
 class _Steps:
@@ -146,7 +149,7 @@ def run_demo(out: Path, progress: bool = True) -> Path:
     check_output(out, (PROJECT_ROOT / "configs", PROJECT_ROOT / ".." / "shared" / "data" / "euroc_gt"), kind="into")
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    steps = _Steps(7, progress)
+    steps = _Steps(8, progress)
     results: dict = {}
     with steps("synthetic worlds"):
         handheld, euroc = _worlds(out, progress)
@@ -154,6 +157,12 @@ def run_demo(out: Path, progress: bool = True) -> Path:
         results["keyshot"] = video_command(handheld, out / "keyshot", progress=progress, overwrite=True)
         score = score_command(out / "keyshot", handheld / "labels.json")
         write_text_atomic(out / "keyshot" / "score.txt", score)
+    with steps("key-shots of a real walk"):
+        results["room_walk"] = None
+        if ROOM_WALK.is_file():
+            results["room_walk"] = video_command(ROOM_WALK, out / "room_walk", progress=progress, overwrite=True)
+        elif progress:
+            print(f"  skipped: {ROOM_WALK.resolve()} is absent (../shared/data, see SOURCES.md)", file=sys.stderr)
     with steps("odometry: geometric vs ORB-SLAM3 rules"):
         results["odometry"] = {
             name: odometry_command(euroc, name, mode="stereo", out_dir=out / "odometry" / name, progress=progress)
@@ -233,6 +242,11 @@ def _write_index(out: Path, results: dict, seconds: dict) -> Path:
         f"similarity matrices, revisits). Scores against the labels ({_link('keyshot/score.txt')}):</p>",
         f"<pre>{html.escape((out / 'keyshot' / 'score.txt').read_text())}</pre>",
         _img("keyshot/consistency.png"),
+        "<h3>Key-shots of a real hand-held walk</h3>",
+        (f"<p>The first 14 s of a real walk around a living room (beanbag, TV wall, fireplace, sofa; "
+         f"../shared/data/video): {_link('room_walk/report.html', 'its key-shot report')}, "
+         f"{results['room_walk'].get('segments')} segments.</p>" + _img("room_walk/consistency.png")
+         if results.get("room_walk") else "<p>Skipped: the real walk (../shared/data/video) is absent.</p>"),
         "<h2>3. Key-frame odometry: the geometric selector against ORB-SLAM3's rules</h2>",
         f"<p>Stereo, {EUROC_FRAMES} frames of the EuRoC-like world ({_link('euroc/summary.json')}). ATE (SE(3)-"
         f"aligned RMSE) change of the geometric selector against ORB-SLAM3's rules: <b>{change}</b>.</p>",

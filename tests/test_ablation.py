@@ -21,7 +21,6 @@ from keyshot_torch.commands.ablate import ablate_command
 from keyshot_torch.errors import InputError
 from keyshot_torch.evaluation import ablation
 from keyshot_torch.evaluation.ablation_backends import Done, Failed, guarded, run_tasks
-from keyshot_torch.odometry.config import MODES
 from keyshot_torch.evaluation.ablation_config import (
     ablation_config_from_dict,
     expand_cells,

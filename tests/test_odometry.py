@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +15,6 @@ from keyshot_torch.evaluation.ate import ate
 from keyshot_torch.evaluation.odometry_run import run_odometry
 from keyshot_torch.geometry import so3_exp
 from keyshot_torch.odometry import OdometryConfig, StereoOdometry
-from keyshot_torch.odometry.backend import ImuModel
 from keyshot_torch.selectors import make_selector
 from keyshot_torch.selectors.base import Selector, keyframe, non_key
 from keyshot_torch.sources.euroc import EurocSequence

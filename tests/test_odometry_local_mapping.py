@@ -3,7 +3,6 @@ culling (ORB-SLAM3's ``LocalBundleAdjustment`` and ``KeyFrameCulling``), on cons
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from test_odometry import DT_NS, _rig
 from test_odometry_map import PAN_FRAMES, AtFrames, PanFrontEnd, _errors, _frames, _map, _pose, _stereo_view

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import pytest
 
-from test_odometry import BASELINE, DT_NS, T_BODY_CAM0, _frames, _rig, _true_body_pose, project_visible
+from test_odometry import BASELINE, T_BODY_CAM0, _frames, _rig, _true_body_pose, project_visible
 from test_odometry_map import AtFrames
 from keyshot_torch.odometry import OdometryConfig, StereoOdometry
 from keyshot_torch.odometry.relocalisation import KeyframeDescriptors, describe

@@ -12,7 +12,7 @@ from keyshot_torch.synth.config import EurocPlaybackConfig, HandheldConfig, ImuS
 from keyshot_torch.synth.handheld import handheld_investigation
 from keyshot_torch.synth.imu import integrate_imu, synthesize_imu
 from keyshot_torch.synth.trajectory import ContinuousTrajectory, euroc_playback
-from conftest import PROJECT_ROOT, shared_path
+from conftest import shared_path
 
 S = 1_000_000_000
 G = 9.81

@@ -11,7 +11,7 @@ from keyshot_torch.geometry import quat_wxyz_to_matrix, so3_exp, so3_exp_batch, 
 from keyshot_torch.synth.config import EurocPlaybackConfig, HandheldConfig
 from keyshot_torch.synth.handheld import handheld_investigation
 from keyshot_torch.synth.trajectory import ContinuousTrajectory, cut_labels, euroc_playback, room_bounds_enclosing
-from conftest import PROJECT_ROOT, shared_path
+from conftest import shared_path
 
 MS = 1_000_000
 

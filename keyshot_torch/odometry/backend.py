@@ -314,7 +314,6 @@ class LocalBundleAdjustment:
         return gtsam.noiseModel.Gaussian.Covariance(covariance)
 
     def _optimise(self) -> dict[int, np.ndarray]:
-        cfg = self.config
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         anchor = self.keyframes[0]
         for kf in self.keyframes:
@@ -327,22 +326,27 @@ class LocalBundleAdjustment:
             values.insert(L(pid), position if position is not None else self._triangulate(*obs[0]))
             for index, u, u_right, v in obs:
                 graph.add(self.factors.factor(X(index), L(pid), u, u_right, v))
-        if self.imu is not None:
+        result, updated = self._solve(graph, values, inertial=self.imu is not None)
+        self.landmarks = {pid: np.asarray(result.atPoint3(L(pid)), float) for pid in observations}
+        return updated
+
+    def _solve(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, inertial: bool):
+        """Add the IMU factors (``inertial``), run Levenberg-Marquardt and write the window's poses (and
+        velocities and biases) back: returns the gtsam result and ``{index: T_world_body (4, 4)}``."""
+        if inertial:
             self._add_inertial(graph, values)
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(cfg.ba_iterations)
+        params.setMaxIterations(self.config.ba_iterations)
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         self.optimisations += 1
-
         updated = {}
         for kf in self.keyframes:
             kf.T_world_body = np.asarray(result.atPose3(X(kf.index)).matrix(), float)
             updated[kf.index] = kf.T_world_body
-            if self.imu is not None:
+            if inertial:
                 kf.velocity = np.asarray(result.atVector(V(kf.index)), float)
                 kf.bias = np.asarray(result.atConstantBias(B(kf.index)).vector(), float)
-        self.landmarks = {pid: np.asarray(result.atPoint3(L(pid)), float) for pid in observations}
-        return updated
+        return result, updated
 
     def _add_inertial(self, graph, values) -> None:
         cfg = self.config

@@ -110,19 +110,7 @@ class MonoLocalBundleAdjustment(LocalBundleAdjustment):
                     graph.add(gtsam.PriorFactorPose3(X(index), gtsam.Pose3(T_world_body), self.fixed))
                 graph.add(gtsam.GenericProjectionFactorCal3_S2(gtsam.Point2(u, v), self.noise, X(index), L(pid),
                                                                self.calibration, self.body_P_cam))
-        if self.inertial:
-            self._add_inertial(graph, values)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(cfg.ba_iterations)
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
-        self.optimisations += 1
-        updated = {}
-        for kf in self.keyframes:
-            kf.T_world_body = np.asarray(result.atPose3(X(kf.index)).matrix(), float)
-            updated[kf.index] = kf.T_world_body
-            if self.inertial:
-                kf.velocity = np.asarray(result.atVector(gtsam.symbol_shorthand.V(kf.index)), float)
-                kf.bias = np.asarray(result.atConstantBias(gtsam.symbol_shorthand.B(kf.index)).vector(), float)
+        result, updated = self._solve(graph, values, inertial=self.inertial)
         self.landmarks = {pid: np.asarray(result.atPoint3(L(pid)), float) for pid in chosen}
         self.outliers = self._outliers(result, chosen, window, updated)
         return updated

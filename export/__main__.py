@@ -7,7 +7,7 @@ import sys
 from keyshot_torch.errors import KeyshotError
 from keyshot_torch.selectors.learned import LearnedConfig
 
-from .onnx import export_command
+from .onnx import DEFAULT_EXPORTER, EXPORTERS, export_command
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -17,10 +17,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("checkpoint", help="policy.pt or checkpoints/last.ckpt of a training run")
     parser.add_argument("--out", required=True, help="the .onnx file to write")
     parser.add_argument("--threshold", type=float, default=LearnedConfig.threshold, help="decision threshold of the parity check")
-    parser.add_argument("--legacy", action="store_true", help="use the TorchScript exporter instead of dynamo")
+    parser.add_argument("--exporter", choices=EXPORTERS, default=DEFAULT_EXPORTER,
+                        help="lean: the one-step graph written from the weights (fastest, smallest); dynamo or "
+                             "torchscript: torch's tracing exporters")
     args = parser.parse_args(argv)
     try:
-        print(export_command(args.checkpoint, args.out, args.threshold, dynamo=not args.legacy))
+        print(export_command(args.checkpoint, args.out, args.threshold, exporter=args.exporter))
     except KeyshotError as exc:
         print(f"python -m export: error: {exc}", file=sys.stderr)
         return 2

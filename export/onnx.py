@@ -1,12 +1,21 @@
 """Export of a trained policy to ONNX, with its contract in the metadata and a parity check against torch.
 
-The exported graph is :class:`~keyshot_torch.policy.model.StreamingPolicy`: inputs ``features (B, F)`` (raw, as
+The exported graph computes :class:`~keyshot_torch.policy.model.StreamingPolicy`: inputs ``features (B, F)`` (raw, as
 :class:`~keyshot_torch.policy.features.PolicyFeatureExtractor` computes them; the normalisation is inside the
 graph) and ``state (B, H)``; outputs ``probability (B,)`` and ``state_out (B, H)``; the batch axis is dynamic, so
 one stream (B = 1) or many can be run. The metadata (``keyshot.*`` keys, see :mod:`keyshot_torch.policy.runtime`)
 holds the feature names, the normalisation mean and std (JSON lists; informative, the graph already applies them),
 the policy version, the training config hash and the state size; :class:`~keyshot_torch.policy.runtime.OnnxPolicy`
 checks names and version when it loads the file.
+
+Exporters (:data:`EXPORTERS`, default :data:`DEFAULT_EXPORTER`): ``"lean"`` writes the one-step graph directly from
+the weights (:func:`lean_graph`: 11 nodes, the GRU as one ONNX ``GRU`` node, the normalisation's division folded
+into the weights, the head as ``Gemm`` + ``MatMul``); ``"dynamo"`` (torch's default exporter) and
+``"torchscript"`` (deprecated) trace the torch module and give 28 and 22 nodes (after onnxruntime's optimisation 29
+and 18: reshapes, transposes and gathers around the GRU and a 3D head that is not fused into ``Gemm``). The step of a
+policy is onnxruntime's per-node overhead more than compute, so the lean graph is the fastest (about 0.85x of the
+torchscript graph's ``session.run`` and 0.65x of dynamo's; ``benchmarks/bench_policy_latency.py --compare-options``)
+and the smallest file. Every exporter's graph passes the same parity check.
 
 Parity check (:func:`check_parity`): torch and onnxruntime stream the same recorded features, each resetting its
 state at its own key-frames (``probability > threshold``), and must agree on every probability to ``atol`` and on
@@ -26,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from keyshot_torch.errors import InputError
+from keyshot_torch.errors import FormatError, InputError
 from keyshot_torch.files import check_output, write_atomic
 from keyshot_torch.policy.features import FEATURE_NAMES, check_threshold
 from keyshot_torch.policy.runtime import (
@@ -45,6 +54,8 @@ from keyshot_torch.policy.runtime import (
 from keyshot_torch.selectors.learned import LearnedConfig
 
 PARITY_ATOL = 1e-5
+EXPORTERS = ("lean", "dynamo", "torchscript")
+DEFAULT_EXPORTER = "lean"
 TORCH_REGISTRATION_LOGGER = "torch.onnx._internal.exporter._registration"
 OPSET = 20
 
@@ -104,33 +115,36 @@ def _recorded_features(checkpoint: Path, mean: np.ndarray, std: np.ndarray) -> n
 
 
 def export_policy(checkpoint: str | Path, out_path: str | Path, *, features: np.ndarray | None = None,
-                  threshold: float = LearnedConfig.threshold, dynamo: bool = True) -> Path:
+                  threshold: float = LearnedConfig.threshold, exporter: str = DEFAULT_EXPORTER) -> Path:
     """Write the policy of ``checkpoint`` to ``out_path`` as ONNX (see :func:`export_policy_with_report`).
 
     Returns:
         ``out_path``.
     """
     return export_policy_with_report(checkpoint, out_path, features=features, threshold=threshold,
-                                     dynamo=dynamo)[0]
+                                     exporter=exporter)[0]
 
 
 def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, features: np.ndarray | None = None,
-                              threshold: float = LearnedConfig.threshold, dynamo: bool = True
+                              threshold: float = LearnedConfig.threshold, exporter: str = DEFAULT_EXPORTER
                               ) -> tuple[Path, ParityReport]:
     """Write the policy of ``checkpoint`` (``policy.pt`` or the Lightning ``last.ckpt``) to ``out_path`` as ONNX.
 
-    ``dynamo`` picks torch's default exporter (True) or the TorchScript one (False, faster to run, deprecated).
-    The file appears only when the parity check passes.
+    ``exporter`` is one of :data:`EXPORTERS` (see the module docstring). The file appears only when the parity
+    check passes.
 
     Returns:
         ``out_path`` and the parity report.
 
     Raises:
-        InputError, FormatError: a missing or foreign checkpoint, or one trained on other features / version.
+        InputError, FormatError: a missing or foreign checkpoint, or one trained on other features / version; an
+            unknown exporter.
         RuntimeError: onnxruntime and torch disagree (the file is not written).
     """
     checkpoint, out_path = Path(checkpoint), Path(out_path)
     threshold = check_threshold(threshold, "export threshold")
+    if exporter not in EXPORTERS:
+        raise InputError(f"ONNX exporter: expected one of {list(EXPORTERS)}, got {exporter!r}")
     if out_path.suffix != ".onnx":
         raise InputError(f"{out_path}: the exported policy file must end in .onnx")
     check_output(out_path, (checkpoint,), kind="file")
@@ -141,7 +155,12 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
 
     def write(staging: Path) -> None:
         nonlocal report
-        _export_graph(policy, example, staging, dynamo)
+        if exporter == "lean":
+            import onnx
+
+            onnx.save(lean_graph(bundle, checkpoint), str(staging))
+        else:
+            _export_graph(policy, example, staging, exporter == "dynamo")
         _write_metadata(staging, {
             META_FEATURE_NAMES: json.dumps(list(bundle.feature_names)), META_VERSION: str(bundle.version),
             META_MEAN: json.dumps([float(v) for v in bundle.mean]),
@@ -155,6 +174,83 @@ def export_policy_with_report(checkpoint: str | Path, out_path: str | Path, *, f
     out_path.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out_path, write, (checkpoint,), keep_suffix=True)
     return out_path, report
+
+
+def lean_graph(bundle, source: str | Path = "policy"):
+    """The one-step graph of ``bundle``'s :class:`StreamingPolicy`, written node by node (an ``onnx.ModelProto``).
+
+    With ``x = features - mean`` and ``s = 1 / std`` (std floored as in :class:`StreamingPolicy`)::
+
+        h'   = GRU(x; W_ih * s, W_hh, b_ih, b_hh; h)          one ONNX GRU node, torch's gate order r, z, n
+                                                              mapped to ONNX's z, r, h, linear_before_reset = 1
+        a    = relu([x, h'] @ [W1_x * s, W1_h]^T + b1)        Gemm, Relu
+        p    = sigmoid(a @ w2 + b2)                           MatMul (to (B,)), Add, Sigmoid
+
+    Folding ``1 / std`` into the weights (not ``mean / std`` into the biases) keeps a feature equal to its mean an
+    exact zero, as in torch. The weights are combined in float64 and stored as float32.
+
+    Shape: features ``(B, F)``, state ``(B, H)`` -> probability ``(B,)``, state_out ``(B, H)``.
+
+    Raises:
+        FormatError: the state dict is not that of a one-layer :class:`KeyframePolicyNet` of the bundle's sizes.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    from keyshot_torch.policy.model import MIN_STD
+
+    F, H = len(bundle.feature_names), bundle.hidden_size
+    sizes = {"gru.weight_ih_l0": (3 * H, F), "gru.weight_hh_l0": (3 * H, H), "gru.bias_ih_l0": (3 * H,),
+             "gru.bias_hh_l0": (3 * H,), "head.0.weight": (bundle.head_size, F + H),
+             "head.0.bias": (bundle.head_size,), "head.2.weight": (1, bundle.head_size), "head.2.bias": (1,)}
+    weights = {}
+    for key, shape in sizes.items():
+        value = bundle.state_dict.get(key)
+        if value is None or tuple(value.shape) != shape:
+            raise FormatError(source, f"policy weights: expected {key} of shape {shape}, got "
+                                      f"{None if value is None else tuple(value.shape)}")
+        weights[key] = value.detach().cpu().double().numpy()
+    mean = np.asarray(bundle.mean, np.float64)
+    scale = 1.0 / np.maximum(np.asarray(bundle.std, np.float64), MIN_STD)
+
+    def onnx_gates(w: np.ndarray) -> np.ndarray:  # torch's (r, z, n) blocks -> ONNX's (z, r, h)
+        r, z, n = np.split(w, 3, axis=0)
+        return np.concatenate([z, r, n], axis=0)
+
+    w1 = weights["head.0.weight"]
+    tensors = {"mean": mean, "axis0": np.array([0], np.int64),
+               "W": onnx_gates(weights["gru.weight_ih_l0"] * scale)[None],
+               "R": onnx_gates(weights["gru.weight_hh_l0"])[None],
+               "B": np.concatenate([onnx_gates(weights["gru.bias_ih_l0"]),
+                                    onnx_gates(weights["gru.bias_hh_l0"])])[None],
+               "W1": np.concatenate([w1[:, :F] * scale, w1[:, F:]], axis=1), "b1": weights["head.0.bias"],
+               "w2": weights["head.2.weight"][0], "b2": weights["head.2.bias"]}
+    initializers = [numpy_helper.from_array(v if v.dtype == np.int64 else v.astype(np.float32), k)
+                    for k, v in tensors.items()]
+    (features, state_in), (probability, state_out) = INPUT_NAMES, OUTPUT_NAMES
+    node = helper.make_node
+    nodes = [node("Sub", [features, "mean"], ["centred"]),
+             node("Unsqueeze", ["centred", "axis0"], ["sequence"]),  # (1, B, F): a sequence of one step
+             node("Unsqueeze", [state_in, "axis0"], ["initial_h"]),
+             node("GRU", ["sequence", "W", "R", "B", "", "initial_h"], ["", "last_h"], hidden_size=H,
+                  linear_before_reset=1),
+             node("Squeeze", ["last_h", "axis0"], [state_out]),
+             node("Concat", ["centred", state_out], ["head_in"], axis=1),
+             node("Gemm", ["head_in", "W1", "b1"], ["head_pre"], transB=1),
+             node("Relu", ["head_pre"], ["head_hidden"]),
+             node("MatMul", ["head_hidden", "w2"], ["logit_w"]),
+             node("Add", ["logit_w", "b2"], ["logit"]),
+             node("Sigmoid", ["logit"], [probability])]
+    graph = helper.make_graph(
+        nodes, "keyshot_policy",
+        [helper.make_tensor_value_info(features, TensorProto.FLOAT, ["batch", F]),
+         helper.make_tensor_value_info(state_in, TensorProto.FLOAT, ["batch", H])],
+        [helper.make_tensor_value_info(probability, TensorProto.FLOAT, ["batch"]),
+         helper.make_tensor_value_info(state_out, TensorProto.FLOAT, ["batch", H])],
+        initializer=initializers)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="keyshot export")
+    onnx.checker.check_model(model)
+    return model
 
 
 class _SkipTorchvisionNote(logging.Filter):
@@ -213,7 +309,7 @@ def parity_summary(report: ParityReport) -> str:
 
 
 def export_command(checkpoint: str | Path, out_path: str | Path, threshold: float = LearnedConfig.threshold,
-                   dynamo: bool = True) -> str:
+                   exporter: str = DEFAULT_EXPORTER) -> str:
     """Export and return a one-line summary (file, size, parity)."""
-    path, report = export_policy_with_report(checkpoint, out_path, threshold=threshold, dynamo=dynamo)
+    path, report = export_policy_with_report(checkpoint, out_path, threshold=threshold, exporter=exporter)
     return f"{path} ({os.path.getsize(path) / 1024:.1f} KiB); {parity_summary(report)}"

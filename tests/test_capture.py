@@ -76,7 +76,7 @@ def export(policy: StreamingPolicy, folder, name: str) -> str:
     bundle = PolicyBundle.from_model(policy.model, policy.mean.numpy(), policy.std.numpy(), name)
     path = save_bundle(bundle, folder / f"{name}.pt")
     features = np.zeros((20, F), np.float32)
-    return str(export_policy(path, folder / f"{name}.onnx", features=features, dynamo=False))
+    return str(export_policy(path, folder / f"{name}.onnx", features=features))
 
 
 def periodic_policy(period: int) -> StreamingPolicy:

@@ -13,8 +13,8 @@ from keyshot_torch.geometry import balance_distance, cell_counts, grid_cells
 from keyshot_torch.policy.features import FEATURE_NAMES, POLICY_VERSION, PolicyFeatureExtractor, affine_residuals
 from keyshot_torch.policy.model import KeyframePolicyNet, StreamingPolicy
 from keyshot_torch.policy.runtime import (INPUT_NAMES, META_CONFIG_HASH, META_FEATURE_NAMES, META_MEAN,
-                                          META_STATE_SIZE, META_STD, META_VERSION, OUTPUT_NAMES, OnnxPolicy,
-                                          PolicyBundle, TorchPolicy, load_policy, read_bundle, save_bundle)
+                                          META_STATE_SIZE, META_STD, META_VERSION, OUTPUT_NAMES, OnnxOptions,
+                                          OnnxPolicy, PolicyBundle, TorchPolicy, load_policy, read_bundle, save_bundle)
 from keyshot_torch.selectors import make_selector, run_selector
 from keyshot_torch.selectors.learned import LearnedConfig, LearnedSelector
 from keyshot_torch.types import FrameObservation, ImuSamples
@@ -430,3 +430,120 @@ def test_learned_selector_without_policy_is_listed_but_cannot_run():
         selector.process(moving_sequence(1)[0])
     with pytest.raises(InputError, match="threshold"):
         make_selector("learned", {"threshold": 1.5})
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The lean export and the bound step
+
+
+def normalised_bundle(tmp_path):
+    """A seeded network behind a normalisation with an offset, spread scales and one constant feature (std 0,
+    floored): the lean graph folds 1 / std into the weights."""
+    torch.manual_seed(3)
+    rng = np.random.default_rng(3)
+    mean, std = rng.normal(0.0, 5.0, F), rng.uniform(0.01, 20.0, F)
+    std[4] = 0.0
+    bundle = PolicyBundle.from_model(KeyframePolicyNet(), mean, std, "folded")
+    return bundle, save_bundle(bundle, tmp_path / "policy.pt")
+
+
+def stream_features(bundle, frames: int, seed: int = 4) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = (bundle.mean + np.maximum(bundle.std, 1e-3) * rng.standard_normal((frames, F))).astype(np.float32)
+    x[:, 4] = bundle.mean[4]  # the constant feature sits at its mean
+    return x
+
+
+def test_lean_export_is_small_and_agrees_with_torch_on_streams_and_batches(home):
+    import onnx
+
+    from export.onnx import export_policy
+
+    bundle, path = normalised_bundle(home)
+    onnx_path = export_policy(path, home / "lean.onnx", features=stream_features(bundle, 300))
+    assert [n.op_type for n in onnx.load(str(onnx_path)).graph.node].count("GRU") == 1
+    assert onnx_path.stat().st_size <= 50 * 1024  # the issue's size budget, for the default network size
+    torch_policy, onnx_policy = TorchPolicy(bundle.build()), OnnxPolicy(onnx_path)
+    x = stream_features(bundle, 60)
+    h_torch = h_onnx = None
+    for t, features in enumerate(x):
+        p_torch, h_torch = torch_policy.step(features, h_torch)
+        p_onnx, h_onnx = onnx_policy.step(features, h_onnx)
+        assert abs(p_torch - p_onnx) <= 1e-5 and np.abs(h_torch - h_onnx).max() <= 1e-5, t
+    batch = np.stack([x[:20], x[20:40], x[40:]], axis=1)  # three streams
+    h_torch = h_onnx = None
+    for features in batch:
+        p_torch, h_torch = torch_policy.step(features, h_torch)
+        p_onnx, h_onnx = onnx_policy.step(features, h_onnx)
+        assert p_onnx.shape == (3,) and np.abs(p_torch - p_onnx).max() <= 1e-5
+        assert np.abs(h_torch - h_onnx).max() <= 1e-5
+
+
+@pytest.mark.parametrize("exporter", ["dynamo", "torchscript"])
+def test_traced_exporters_still_pass_the_parity_check(home, exporter):
+    from export.onnx import export_policy_with_report
+
+    bundle, path = normalised_bundle(home)
+    onnx_path, report = export_policy_with_report(path, home / f"{exporter}.onnx",
+                                                  features=stream_features(bundle, 200), exporter=exporter)
+    assert report.ok and report.frames == 200
+    assert OnnxPolicy(onnx_path).step(stream_features(bundle, 1)[0])[1].shape == (32,)
+
+
+def test_lean_export_refuses_weights_of_another_shape(home):
+    from export.onnx import export_policy, lean_graph
+
+    bundle, path = normalised_bundle(home)
+    broken = dict(bundle.state_dict)
+    broken["gru.weight_hh_l0"] = broken["gru.weight_hh_l0"][:, :5]
+    with pytest.raises(FormatError, match=r"gru.weight_hh_l0 of shape \(96, 32\)"):
+        lean_graph(PolicyBundle(**{**bundle.__dict__, "state_dict": broken}))
+    with pytest.raises(InputError, match="exporter"):
+        export_policy(path, home / "p.onnx", exporter="tflite")
+    assert not (home / "p.onnx").exists()
+
+
+def test_bound_step_equals_session_run_and_returns_fresh_state(home):
+    from export.onnx import export_policy
+
+    bundle, path = normalised_bundle(home)
+    onnx_path = export_policy(path, home / "lean.onnx", features=stream_features(bundle, 300))
+    bound, plain = OnnxPolicy(onnx_path), OnnxPolicy(onnx_path, OnnxOptions(io_binding=False))
+    assert bound._bound is not None and plain._bound is None
+    states, h_bound, h_plain = [], None, None
+    for features in stream_features(bundle, 30):
+        p_bound, h_bound = bound.step(features, h_bound)
+        p_plain, h_plain = plain.step(features.astype(np.float64).tolist(), h_plain)
+        assert isinstance(p_bound, float) and p_bound == p_plain and np.array_equal(h_bound, h_plain)
+        states.append(h_bound.copy())
+        h_bound = h_bound.astype(np.float64)  # any float state is accepted, as on the batched path
+    first, _ = bound.step(stream_features(bundle, 1)[0])
+    again, _ = bound.step(stream_features(bundle, 1)[0], np.zeros(32))
+    assert first == again
+    kept = bound.step(stream_features(bundle, 1)[0])[1]
+    snapshot = kept.copy()
+    bound.step(stream_features(bundle, 1, seed=9)[0], kept)
+    assert np.array_equal(kept, snapshot)  # the returned state is not the bound output buffer
+    with pytest.raises(ShapeError, match="state must be"):
+        bound.step(stream_features(bundle, 1)[0], np.zeros(31))
+
+
+@pytest.mark.parametrize("options", [
+    OnnxOptions(intra_op_threads=0), OnnxOptions(intra_op_threads=2, allow_spinning=True),
+    OnnxOptions(graph_optimization="disable"), OnnxOptions(graph_optimization="basic", execution_mode="parallel"),
+    OnnxOptions(cpu_mem_arena=False, mem_pattern=False)])
+def test_session_options_do_not_change_the_answer(home, options):
+    tiny_onnx(home / "ok.onnx", good_metadata())
+    x = np.linspace(-1, 1, F, dtype=np.float32)
+    p, h = OnnxPolicy(home / "ok.onnx", options).step(x)
+    p_default, h_default = OnnxPolicy(home / "ok.onnx").step(x)
+    assert p == p_default and np.array_equal(h, h_default)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"execution_mode": "async"}, "execution_mode"), ({"graph_optimization": "max"}, "graph_optimization"),
+    ({"intra_op_threads": -1}, "intra_op_threads"), ({"inter_op_threads": 1.5}, "inter_op_threads"),
+    ({"intra_op_threads": True}, "intra_op_threads")])
+def test_onnx_options_refuse_unknown_values(changes, message):
+    with pytest.raises(InputError, match=message):
+        OnnxOptions(**changes)

@@ -167,7 +167,7 @@ trainer: {{max_epochs: 3, log_every_n_steps: 1}}
 
     from export.onnx import export_policy
 
-    onnx_path = export_policy(out / "policy.pt", tmp_path / "policy.onnx")  # the default (dynamo) exporter
+    onnx_path = export_policy(out / "policy.pt", tmp_path / "policy.onnx")  # the default (lean) exporter
     onnx_policy = OnnxPolicy(onnx_path)
     assert onnx_policy.config_hash == metrics["config_hash"] and onnx_policy.state_size == 32
 

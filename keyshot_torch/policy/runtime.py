@@ -15,6 +15,7 @@ build's raise :class:`InputError` naming the file and the difference.
 from __future__ import annotations
 
 import json
+import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,24 +193,98 @@ class TorchPolicy(_Policy):
         return probability.numpy(), state.numpy()
 
 
+@dataclass(frozen=True)
+class OnnxOptions:
+    """The onnxruntime settings of :class:`OnnxPolicy`; the defaults are the one documented choice.
+
+    Measured with ``benchmarks/bench_policy_latency.py --compare-options`` (all variants in one run, as ratios; see
+    ``benchmarks/README.md``): for this graph (11 nodes, batch 1) the session options change the step by less than
+    the run-to-run noise (threads 0/1/2, spinning on/off, optimisation disable/basic/extended/all, arena and memory
+    pattern on/off, sequential/parallel all within a few per cent), because one intra-op thread means no thread pool:
+    the step is onnxruntime's per-call and per-node overhead, not compute. What does matter is the graph (the lean
+    export, see :func:`export.onnx.export_policy`) and the call: a bound step (``io_binding``: the batch-1 inputs and
+    outputs preallocated once and bound with an ``IOBinding``, no per-call allocation, feed dict or name lookup) is
+    about 0.6x of ``session.run`` with a feed dict.
+
+    Chosen: one intra-op and one inter-op thread, sequential execution, no spinning (a spinning pool would take a
+    core from the front end that runs beside the policy; with one thread there is no pool to spin), every graph
+    optimisation, the default allocator, ``io_binding`` on.
+
+    Attributes:
+        intra_op_threads: threads inside an operator (0: onnxruntime's choice, one per physical core).
+        inter_op_threads: threads across operators (used only by the ``parallel`` mode).
+        execution_mode: ``"sequential"`` or ``"parallel"``.
+        graph_optimization: ``"disable"``, ``"basic"``, ``"extended"`` or ``"all"``.
+        allow_spinning: let the intra-/inter-op pool threads spin while waiting for work.
+        cpu_mem_arena, mem_pattern: onnxruntime's CPU arena allocator and memory-pattern planning.
+        io_binding: run single ``(F,)`` steps through preallocated, bound buffers (batches use ``session.run``).
+    """
+
+    intra_op_threads: int = 1
+    inter_op_threads: int = 1
+    execution_mode: str = "sequential"
+    graph_optimization: str = "all"
+    allow_spinning: bool = False
+    cpu_mem_arena: bool = True
+    mem_pattern: bool = True
+    io_binding: bool = True
+
+    def __post_init__(self):
+        if self.execution_mode not in EXECUTION_MODES:
+            raise InputError(f"ONNX options: execution_mode must be one of {list(EXECUTION_MODES)}, "
+                             f"got {self.execution_mode!r}")
+        if self.graph_optimization not in GRAPH_OPTIMIZATIONS:
+            raise InputError(f"ONNX options: graph_optimization must be one of {list(GRAPH_OPTIMIZATIONS)}, "
+                             f"got {self.graph_optimization!r}")
+        for name in ("intra_op_threads", "inter_op_threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise InputError(f"ONNX options: {name} must be an integer >= 0, got {value!r}")
+
+    def session_options(self):
+        """The ``onnxruntime.SessionOptions`` of these settings."""
+        import onnxruntime  # imported here: it writes a cache under ~ when imported
+
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = self.intra_op_threads
+        options.inter_op_num_threads = self.inter_op_threads
+        options.execution_mode = getattr(onnxruntime.ExecutionMode, EXECUTION_MODES[self.execution_mode])
+        options.graph_optimization_level = getattr(onnxruntime.GraphOptimizationLevel,
+                                                   GRAPH_OPTIMIZATIONS[self.graph_optimization])
+        spinning = "1" if self.allow_spinning else "0"
+        options.add_session_config_entry("session.intra_op.allow_spinning", spinning)
+        options.add_session_config_entry("session.inter_op.allow_spinning", spinning)
+        options.enable_cpu_mem_arena = self.cpu_mem_arena
+        options.enable_mem_pattern = self.mem_pattern
+        return options
+
+
+EXECUTION_MODES = {"sequential": "ORT_SEQUENTIAL", "parallel": "ORT_PARALLEL"}
+GRAPH_OPTIMIZATIONS = {"disable": "ORT_DISABLE_ALL", "basic": "ORT_ENABLE_BASIC", "extended": "ORT_ENABLE_EXTENDED",
+                       "all": "ORT_ENABLE_ALL"}
+
+
 class OnnxPolicy(_Policy):
     """A policy run by onnxruntime from an exported ``.onnx`` (see :func:`export.onnx.export_policy`).
 
     Attributes from the metadata: ``feature_names``, ``version``, ``mean``, ``std``, ``config_hash``,
-    ``state_size``.
+    ``state_size``. ``options`` (:class:`OnnxOptions`) are the session's settings.
+
+    With ``options.io_binding`` a single step (``(F,)`` features, state None or ``(H,)``) is copied into buffers bound
+    to the session once and read back from bound output buffers (a lock keeps concurrent steps of one instance
+    apart); batches ``(B, F)`` go through ``session.run``. Both return fresh arrays.
     """
 
-    def __init__(self, path: str | Path, threads: int = 1):
+    def __init__(self, path: str | Path, options: OnnxOptions = OnnxOptions()):
         path = Path(path)
         if not path.is_file():
             raise InputError(f"{path}: ONNX policy file not found")
         import onnxruntime  # imported here: it writes a cache under ~ when imported
 
-        options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
+        self.options = options
         try:
-            self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+            self.session = onnxruntime.InferenceSession(str(path), options.session_options(),
+                                                        providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
             raise FormatError(path, f"not a readable ONNX model ({type(exc).__name__}: {exc})") from None
         meta = self.session.get_modelmeta().custom_metadata_map
@@ -236,14 +311,59 @@ class OnnxPolicy(_Policy):
         self.path = path
         self.version = int(meta[META_VERSION])
         self.config_hash = meta[META_CONFIG_HASH]
+        self._output_names = list(OUTPUT_NAMES)
+        self._bound = _BoundStep(self.session, self.state_size) if options.io_binding else None
 
     @classmethod
     def load(cls, path: str | Path) -> "OnnxPolicy":
         return cls(path)
 
+    def step(self, features, state=None):
+        """One frame: ``(F,)`` -> ``(float, (H,))``, or ``(B, F)`` -> ``((B,), (B, H))``."""
+        bound = self._bound
+        if bound is not None and np.shape(features) == bound.features_shape and (
+                state is None or np.shape(state) == bound.state_shape):
+            return bound.step(features, state)
+        return super().step(features, state)
+
     def _run(self, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        probability, state = self.session.run(list(OUTPUT_NAMES), {INPUT_NAMES[0]: x, INPUT_NAMES[1]: h})
+        probability, state = self.session.run(self._output_names, {INPUT_NAMES[0]: x, INPUT_NAMES[1]: h})
         return probability, state
+
+
+class _BoundStep:
+    """One stream's step through an ``IOBinding``: ``features (1, F)``, ``state (1, H)``, ``probability (1,)`` and
+    ``state_out (1, H)`` are numpy buffers allocated once and bound to the session as OrtValues over their memory, so a
+    step is two copies in, one run, two copies out."""
+
+    def __init__(self, session, state_size: int):
+        import onnxruntime
+
+        self.features_shape, self.state_shape = (len(FEATURE_NAMES),), (state_size,)
+        self.session = session
+        self.features = np.zeros((1, len(FEATURE_NAMES)), np.float32)
+        self.state = np.zeros((1, state_size), np.float32)
+        self.probability = np.zeros((1,), np.float32)
+        self.state_out = np.zeros((1, state_size), np.float32)
+        self.binding = session.io_binding()
+        value = onnxruntime.OrtValue.ortvalue_from_numpy
+        self._values = [value(a) for a in (self.features, self.state, self.probability, self.state_out)]
+        self.binding.bind_ortvalue_input(INPUT_NAMES[0], self._values[0])
+        self.binding.bind_ortvalue_input(INPUT_NAMES[1], self._values[1])
+        self.binding.bind_ortvalue_output(OUTPUT_NAMES[0], self._values[2])
+        self.binding.bind_ortvalue_output(OUTPUT_NAMES[1], self._values[3])
+        self.lock = threading.Lock()
+
+    def step(self, features, state) -> tuple[float, np.ndarray]:
+        """Shape: features ``(F,)``, state ``(H,)`` or None -> probability, state ``(H,)`` (a new array)."""
+        with self.lock:
+            self.features[0] = features
+            if state is None:
+                self.state.fill(0.0)
+            else:
+                self.state[0] = state
+            self.session.run_with_iobinding(self.binding)
+            return float(self.probability[0]), self.state_out[0].copy()
 
 
 def _check_io(path: Path, session, state_size: int) -> None:
@@ -266,7 +386,7 @@ def _check_io(path: Path, session, state_size: int) -> None:
         except Exception as exc:  # onnxruntime's own exception types (InvalidArgument, Fail, ...)
             detail = " ".join(str(exc).split())[:200]
             raise FormatError(path, f"the graph fails on a batch of {batch} ({type(exc).__name__}: {detail})") from None
-        if np.size(probability) != batch or np.shape(state) != (batch, state_size):
+        if np.shape(probability) != (batch,) or np.shape(state) != (batch, state_size):
             raise FormatError(path, f"on a batch of {batch} the graph returns probability {np.shape(probability)} "
                                     f"and state_out {np.shape(state)}, expected ({batch},) and ({batch}, {state_size})")
 

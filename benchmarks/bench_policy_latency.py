@@ -107,7 +107,7 @@ def option_variants(policy_file: Path, folder: Path) -> dict[str, tuple[Path, On
         "  lean + graph_optimization=extended": (graphs["lean"], OnnxOptions(graph_optimization="extended")),
         "  lean + graph_optimization=basic": (graphs["lean"], OnnxOptions(graph_optimization="basic")),
         "  lean + graph_optimization=disable": (graphs["lean"], OnnxOptions(graph_optimization="disable")),
-        "  lean + cpu_mem_arena off": (graphs["lean"], OnnxOptions(cpu_mem_arena=False)),
+        "  lean + cpu_mem_arena on": (graphs["lean"], OnnxOptions(cpu_mem_arena=True)),
         "  lean + mem_pattern off": (graphs["lean"], OnnxOptions(mem_pattern=False)),
     }
 

@@ -528,6 +528,34 @@ def test_bound_step_equals_session_run_and_returns_fresh_state(home):
         bound.step(stream_features(bundle, 1)[0], np.zeros(31))
 
 
+def test_concurrent_steps_of_one_policy_keep_their_streams_apart(home):
+    import threading
+
+    from export.onnx import export_policy
+
+    bundle, path = normalised_bundle(home)
+    policy = OnnxPolicy(export_policy(path, home / "lean.onnx", features=stream_features(bundle, 300)))
+    streams = [stream_features(bundle, 200, seed=s) for s in range(4)]
+
+    def run(x):
+        probabilities, state = [], None
+        for features in x:
+            p, state = policy.step(features, state)
+            probabilities.append(p)
+        return probabilities
+
+    expected = [run(x) for x in streams]
+    with policy._bound.lock:  # the bound buffers are busy: the step takes session.run and answers the same
+        assert run(streams[0][:20]) == expected[0][:20]
+    results = [None] * len(streams)
+    threads = [threading.Thread(target=lambda i=i: results.__setitem__(i, run(streams[i]))) for i in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert results == expected
+
+
 @pytest.mark.parametrize("options", [
     OnnxOptions(intra_op_threads=0), OnnxOptions(intra_op_threads=2, allow_spinning=True),
     OnnxOptions(graph_optimization="disable"), OnnxOptions(graph_optimization="basic", execution_mode="parallel"),

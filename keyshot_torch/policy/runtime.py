@@ -208,7 +208,8 @@ class OnnxOptions:
 
     Chosen: one intra-op and one inter-op thread, sequential execution, no spinning (a spinning pool would take a
     core from the front end that runs beside the policy; with one thread there is no pool to spin), every graph
-    optimisation, the default allocator, ``io_binding`` on.
+    optimisation, no CPU arena (the graph's few small intermediates come from malloc: about 0.95x of the arena's
+    step in three runs), memory patterns on, ``io_binding`` on.
 
     Attributes:
         intra_op_threads: threads inside an operator (0: onnxruntime's choice, one per physical core).
@@ -225,7 +226,7 @@ class OnnxOptions:
     execution_mode: str = "sequential"
     graph_optimization: str = "all"
     allow_spinning: bool = False
-    cpu_mem_arena: bool = True
+    cpu_mem_arena: bool = False
     mem_pattern: bool = True
     io_binding: bool = True
 
@@ -319,11 +320,25 @@ class OnnxPolicy(_Policy):
         return cls(path)
 
     def step(self, features, state=None):
-        """One frame: ``(F,)`` -> ``(float, (H,))``, or ``(B, F)`` -> ``((B,), (B, H))``."""
+        """One frame: ``(F,)`` -> ``(float, (H,))``, or ``(B, F)`` -> ``((B,), (B, H))``.
+
+        A numpy ``(F,)`` step with a numpy ``(H,)`` state (or None) goes through the bound buffers unless another
+        thread is using them; anything else (lists, batches, wrong shapes: their :class:`ShapeError`) through
+        ``session.run``."""
         bound = self._bound
-        if bound is not None and np.shape(features) == bound.features_shape and (
-                state is None or np.shape(state) == bound.state_shape):
-            return bound.step(features, state)
+        if (bound is not None and type(features) is np.ndarray and features.shape == bound.features_shape
+                and (state is None or (type(state) is np.ndarray and state.shape == bound.state_shape))
+                and bound.lock.acquire(blocking=False)):
+            try:
+                bound.features_row[:] = features
+                if state is None:
+                    bound.state_row.fill(0.0)
+                else:
+                    bound.state_row[:] = state
+                bound.run(bound.binding)
+                return float(bound.probability[0]), bound.state_out_row.copy()
+            finally:
+                bound.lock.release()
         return super().step(features, state)
 
     def _run(self, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -332,9 +347,9 @@ class OnnxPolicy(_Policy):
 
 
 class _BoundStep:
-    """One stream's step through an ``IOBinding``: ``features (1, F)``, ``state (1, H)``, ``probability (1,)`` and
-    ``state_out (1, H)`` are numpy buffers allocated once and bound to the session as OrtValues over their memory, so a
-    step is two copies in, one run, two copies out."""
+    """The buffers of one stream's step through an ``IOBinding`` (:meth:`OnnxPolicy.step` runs it): ``features (1, F)``,
+    ``state (1, H)``, ``probability (1,)`` and ``state_out (1, H)`` are numpy arrays allocated once and bound to the
+    session as OrtValues over their memory, so a step is two copies in, one run, two copies out."""
 
     def __init__(self, session, state_size: int):
         import onnxruntime
@@ -352,18 +367,9 @@ class _BoundStep:
         self.binding.bind_ortvalue_input(INPUT_NAMES[1], self._values[1])
         self.binding.bind_ortvalue_output(OUTPUT_NAMES[0], self._values[2])
         self.binding.bind_ortvalue_output(OUTPUT_NAMES[1], self._values[3])
+        self.features_row, self.state_row, self.state_out_row = self.features[0], self.state[0], self.state_out[0]
+        self.run = session.run_with_iobinding
         self.lock = threading.Lock()
-
-    def step(self, features, state) -> tuple[float, np.ndarray]:
-        """Shape: features ``(F,)``, state ``(H,)`` or None -> probability, state ``(H,)`` (a new array)."""
-        with self.lock:
-            self.features[0] = features
-            if state is None:
-                self.state.fill(0.0)
-            else:
-                self.state[0] = state
-            self.session.run_with_iobinding(self.binding)
-            return float(self.probability[0]), self.state_out[0].copy()
 
 
 def _check_io(path: Path, session, state_size: int) -> None:

@@ -432,6 +432,38 @@ def test_learned_selector_without_policy_is_listed_but_cannot_run():
         make_selector("learned", {"threshold": 1.5})
 
 
+def test_fast_feature_helpers_equal_their_numpy_definitions():
+    from keyshot_torch.geometry import so3_exp, so3_log
+    from keyshot_torch.policy.features import _match, _rotation_angle, _Tracks
+
+    rng = np.random.default_rng(5)
+    for n_a, n_b in ((0, 5), (5, 0), (300, 200), (50, 400)):
+        a = _Tracks(np.sort(rng.choice(1000, n_a, replace=False)).astype(np.int64), np.zeros((n_a, 2)))
+        b = _Tracks(np.sort(rng.choice(1000, n_b, replace=False)).astype(np.int64), np.zeros((n_b, 2)))
+        _, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
+        got_a, got_b = _match(a, b)
+        assert np.array_equal(got_a, ia) and np.array_equal(got_b, ib)
+    for angle in (0.0, 1e-9, 0.3, 2.0, 3.1, math.pi):  # both sides of so3_log's 120-degree switch
+        R = so3_exp(angle * np.array([0.6, -0.8, 0.0]))
+        assert _rotation_angle(R) == pytest.approx(float(np.linalg.norm(so3_log(R))), abs=1e-12)
+    uv = rng.uniform(0.0, 1.0, (200, 2))
+    moved = uv @ np.array([[1.1, 0.2], [-0.1, 0.9]]) + 0.05 + rng.normal(0.0, 1e-3, (200, 2))
+    design = np.column_stack([uv - uv.mean(axis=0), np.ones(200)])
+    solution, *_ = np.linalg.lstsq(design, moved, rcond=None)
+    expected = np.linalg.norm(moved - design @ solution, axis=1)
+    assert np.allclose(affine_residuals(uv, moved)[0], expected, atol=1e-12)
+    line = np.column_stack([np.linspace(0, 1, 30), 2 * np.linspace(0, 1, 30)])  # collinear: the lstsq branch
+    residuals, log_scale, _ = affine_residuals(line, line + 0.1)
+    assert np.allclose(residuals, 0.0, atol=1e-12) and np.isfinite(log_scale)
+
+
+def test_a_frame_against_itself_has_no_parallax_and_no_balance():
+    rng = np.random.default_rng(6)
+    uv = rng.uniform([0, 0], SIZE, (300, 2))
+    f = features_of(PolicyFeatureExtractor(), obs(0, uv))  # the first frame is compared with itself
+    assert f["parallax_p90"] == 0.0 and f["balance_distance"] == 0.0
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # The lean export and the bound step
 

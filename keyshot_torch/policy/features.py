@@ -50,6 +50,8 @@ both (by id), and pixel quantities are divided by the image diagonal so that the
 
 Degenerate cases give finite values: with no point in K (or t), track features are 0 (fractions 0, entropy 0);
 with fewer than :data:`MIN_AFFINE_POINTS` matches, the parallax is the raw displacement and the affine terms are 0;
+residuals below :data:`ROUND_OFF_PARALLAX` (an exact affine motion, e.g. the first frame against itself) are 0, so
+such a frame has no balance either;
 without IMU samples, the IMU features are 0. At the first frame (no key-frame yet) the frame is compared with
 itself. Points with non-finite pixels are ignored; a repeated id keeps its first occurrence.
 """
@@ -92,6 +94,7 @@ POLICY_VERSION = 1
 """Version of the policy contract: feature definitions and order, model inputs and outputs."""
 
 MIN_AFFINE_POINTS = 6
+ROUND_OFF_PARALLAX = 1e-12  # affine residuals below this (in image diagonals) are the fit's round-off: 0
 
 
 def check_threshold(threshold, where: str = "threshold") -> float:
@@ -121,15 +124,27 @@ def _tracks(obs: FrameObservation) -> _Tracks:
 
 
 def _match(a: _Tracks, b: _Tracks) -> tuple[np.ndarray, np.ndarray]:
-    """Indices into ``a`` and ``b`` of the ids present in both."""
-    _, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
-    return ia, ib
+    """Indices into ``a`` and ``b`` of the ids present in both, in increasing id order (both id arrays are sorted
+    and unique: one binary search of ``b``'s ids in ``a``'s)."""
+    if len(a.ids) == 0 or len(b.ids) == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty
+    position = np.searchsorted(a.ids, b.ids)
+    np.minimum(position, len(a.ids) - 1, out=position)
+    hit = a.ids[position] == b.ids
+    return position[hit], np.flatnonzero(hit)
 
 
 def _quantiles(values: np.ndarray, q: tuple[float, ...]) -> list[float]:
     """Quantiles with linear interpolation between order statistics (numpy's default method)."""
     ordered = np.sort(values)
-    return [float(np.interp(p * (len(ordered) - 1), np.arange(len(ordered)), ordered)) for p in q]
+    out = []
+    for p in q:
+        position = p * (len(ordered) - 1)
+        low = int(position)
+        high = min(low + 1, len(ordered) - 1)
+        out.append(float(ordered[low] + (ordered[high] - ordered[low]) * (position - low)))
+    return out
 
 
 def _lengths(d: np.ndarray) -> np.ndarray:
@@ -143,12 +158,21 @@ def affine_residuals(uv_from: np.ndarray, uv_to: np.ndarray) -> tuple[np.ndarray
 
     Shape: ``(M, 2)``, ``(M, 2)`` -> ``(M,)`` residual lengths in the units of the input.
     """
-    centre = uv_from.mean(axis=0)
-    design = np.column_stack([uv_from - centre, np.ones(len(uv_from))])
-    solution, *_ = np.linalg.lstsq(design, uv_to, rcond=None)
-    residuals = _lengths(uv_to - design @ solution)
-    A = solution[:2].T  # uv_to = A (uv_from - centre) + b
-    det = abs(float(np.linalg.det(A)))
+    centred = uv_from - uv_from.mean(axis=0)
+    scatter = centred.T @ centred  # (2, 2); the centred columns are orthogonal to the constant one, so b = mean
+    sxx, sxy, syy = float(scatter[0, 0]), float(scatter[0, 1]), float(scatter[1, 1])
+    det_scatter = sxx * syy - sxy * sxy
+    if det_scatter > 1e-10 * (sxx + syy) ** 2:  # well conditioned: the normal equations, solved in closed form
+        inverse = np.array([[syy, -sxy], [-sxy, sxx]]) / det_scatter
+        At = inverse @ (centred.T @ uv_to)  # (2, 2), uv_to = centred @ At + b
+        residuals = _lengths(uv_to - centred @ At - uv_to.mean(axis=0))
+    else:  # (nearly) collinear points: numpy's minimum-norm least squares
+        design = np.column_stack([centred, np.ones(len(uv_from))])
+        solution, *_ = np.linalg.lstsq(design, uv_to, rcond=None)
+        residuals = _lengths(uv_to - design @ solution)
+        At = solution[:2]
+    A = At.T  # uv_to = A (uv_from - centre) + b
+    det = abs(float(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]))
     log_scale = 0.5 * math.log(det) if det > 1e-12 else 0.0
     rotation = math.atan2(A[1, 0] - A[0, 1], A[0, 0] + A[1, 1])
     return residuals, log_scale, rotation
@@ -239,7 +263,7 @@ class PolicyFeatureExtractor:
             accel_change_step=_distance(accel, previous_accel),
             accel_change_settled=_distance(accel, self._settled_accel),
             gyro_rate_mean=self._gyro_sum / self._gyro_count if self._gyro_count else 0.0,
-            rotation_since_key=float(np.linalg.norm(so3_log(self._rotation))),
+            rotation_since_key=_rotation_angle(self._rotation),
             gyro_rate_now=gyro_now,
         )
         self._current = (tracks, obs.index, obs.t_ns, accel)
@@ -280,6 +304,7 @@ class PolicyFeatureExtractor:
         displacement = _lengths(uv_now - uv_key)
         if matched >= MIN_AFFINE_POINTS:
             parallax, log_scale, rotation = affine_residuals(uv_key, uv_now)
+            parallax[parallax < ROUND_OFF_PARALLAX] = 0.0  # an exact affine motion leaves round-off, not parallax
         else:
             parallax, log_scale, rotation = displacement, 0.0, 0.0
         median, p90 = _quantiles(parallax, (0.5, 0.9))
@@ -301,4 +326,17 @@ class PolicyFeatureExtractor:
 
 
 def _distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
-    return float(np.linalg.norm(a - b)) if a is not None and b is not None else 0.0
+    if a is None or b is None:
+        return 0.0
+    d = a - b
+    return math.sqrt(float(d @ d))
+
+
+def _rotation_angle(R: np.ndarray) -> float:
+    """``|so3_log(R)|`` (rad, 0 to pi): ``atan2(sin, cos)`` from the antisymmetric part and the trace, as
+    :func:`so3_log` computes it; beyond 120 degrees, :func:`so3_log` itself (its quaternion branch)."""
+    cos = 0.5 * (float(R[0, 0] + R[1, 1] + R[2, 2]) - 1.0)
+    if cos < -0.5:
+        return float(np.linalg.norm(so3_log(R)))
+    wx, wy, wz = float(R[2, 1] - R[1, 2]), float(R[0, 2] - R[2, 0]), float(R[1, 0] - R[0, 1])
+    return math.atan2(0.5 * math.sqrt(wx * wx + wy * wy + wz * wz), cos)

@@ -326,19 +326,22 @@ class OnnxPolicy(_Policy):
         thread is using them; anything else (lists, batches, wrong shapes: their :class:`ShapeError`) through
         ``session.run``."""
         bound = self._bound
-        if (bound is not None and type(features) is np.ndarray and features.shape == bound.features_shape
-                and (state is None or (type(state) is np.ndarray and state.shape == bound.state_shape))
-                and bound.lock.acquire(blocking=False)):
-            try:
-                bound.features_row[:] = features
-                if state is None:
-                    bound.state_row.fill(0.0)
-                else:
-                    bound.state_row[:] = state
-                bound.run(bound.binding)
-                return float(bound.probability[0]), bound.state_out_row.copy()
-            finally:
-                bound.lock.release()
+        if bound is not None:
+            features_row, state_row, probability, state_out_row, run, binding, lock, features_shape, state_shape = \
+                bound.fast
+            if (type(features) is np.ndarray and features.shape == features_shape
+                    and (state is None or (type(state) is np.ndarray and state.shape == state_shape))
+                    and lock.acquire(False)):
+                try:
+                    features_row[:] = features
+                    if state is None:
+                        state_row.fill(0.0)
+                    else:
+                        state_row[:] = state
+                    run(binding)
+                    return probability.item(), state_out_row.copy()
+                finally:
+                    lock.release()
         return super().step(features, state)
 
     def _run(self, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -370,6 +373,9 @@ class _BoundStep:
         self.features_row, self.state_row, self.state_out_row = self.features[0], self.state[0], self.state_out[0]
         self.run = session.run_with_iobinding
         self.lock = threading.Lock()
+        # what OnnxPolicy.step reads, as one tuple (one attribute lookup per step)
+        self.fast = (self.features_row, self.state_row, self.probability, self.state_out_row, self.run, self.binding,
+                     self.lock, self.features_shape, self.state_shape)
 
 
 def _check_io(path: Path, session, state_size: int) -> None:

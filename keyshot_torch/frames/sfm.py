@@ -5,8 +5,10 @@ images), every pair matched up to ``exhaustive_up_to`` images, else each image w
 ``sequential_overlap`` successors in name order (``keyshot frames`` names carry the frame index, so name order is
 time order), then incremental mapping. COLMAP may split the images into several models when they do not connect:
 the figures are those of the largest (``registered``, ``points3D``, ``reprojection_error_px``, ``track_length``),
-with ``registered_any`` the images registered in any model. Models are written largest first as
-``sparse/0``, ``sparse/1``, ... (COLMAP's binary layout, readable by COLMAP and pycolmap).
+with ``registered_any`` the images registered in any model. Only models with 3D points count (COLMAP can register
+images without triangulating anything, a structure-less fallback that is no reconstruction): a model with
+registered images but no points is written neither to ``sparse/`` nor counted in ``models`` or ``registered_any``.
+Models are written largest first as ``sparse/0``, ``sparse/1``, ... (COLMAP's binary layout, readable by COLMAP and pycolmap).
 
 pycolmap is an optional dependency (``pip install -e ".[sfm]"``, which ``make setup`` installs); without it
 :func:`require_pycolmap` raises an :class:`InputError` that says how to install it.
@@ -153,13 +155,33 @@ def run_sfm(image_dir: str | Path, work_dir: str | Path, config: SfmConfig | Non
 
 
 def _result(pycolmap, models: list, images: int, seconds: float, matching: str, sparse_dir: Path) -> SfmResult:
-    models = sorted((m for m in models if m.num_reg_images() > 0), key=lambda m: -m.num_reg_images())
+    models = sorted(counted_models(models), key=lambda m: -m.num_reg_images())
     sparse_dir.mkdir(parents=True, exist_ok=True)
     for old in sparse_dir.iterdir():  # models of an earlier run
         shutil.rmtree(old) if old.is_dir() else old.unlink()
     for i, model in enumerate(models):
         (sparse_dir / str(i)).mkdir(parents=True)
         model.write(sparse_dir / str(i))
+    return _figures(models, images, seconds, matching)
+
+
+def counted_models(models) -> list:
+    """The models that count as reconstructions: registered images and at least one 3D point."""
+    return [m for m in models if m.num_reg_images() > 0 and m.num_points3D() > 0]
+
+
+def read_models(sparse_dir: str | Path, images: int, seconds: float = 0.0, matching: str = "") -> SfmResult:
+    """The figures of the models written under ``sparse_dir`` (``0``, ``1``, ...) by a run on ``images`` images,
+    counted as :func:`run_sfm` counts them (only models with 3D points)."""
+    pycolmap = require_pycolmap()
+    sparse_dir = Path(sparse_dir)
+    folders = sorted((p for p in sparse_dir.iterdir() if p.is_dir() and (p / "images.bin").is_file()),
+                     key=lambda p: int(p.name) if p.name.isdigit() else 10**9) if sparse_dir.is_dir() else []
+    models = sorted(counted_models([pycolmap.Reconstruction(p) for p in folders]), key=lambda m: -m.num_reg_images())
+    return _figures(models, images, seconds, matching)
+
+
+def _figures(models: list, images: int, seconds: float, matching: str) -> SfmResult:
     if not models:
         return SfmResult(images, 0, 0, 0, 0, float("nan"), float("nan"), seconds, matching)
     registered_any = set()

@@ -33,9 +33,10 @@ import numpy as np
 from keyshot_torch.evaluation.sfm_path import path_error, truth_camera_poses
 from keyshot_torch.frames.analysis import analyse, image_name, write_images
 from keyshot_torch.frames.config import SelectionConfig, SfmConfig
+from keyshot_torch.frames.features import FrameFeatures
 from keyshot_torch.frames.run import source_camera
 from keyshot_torch.frames.selection import FrameSignals, select
-from keyshot_torch.frames.sfm import read_model, run_sfm
+from keyshot_torch.frames.sfm import read_models, run_sfm
 from keyshot_torch.sources.euroc import EurocSequence
 from keyshot_torch.sources.open import open_sequence
 
@@ -46,19 +47,23 @@ DEFAULT_CLIPS = (("room", "ridgesfm_room_walk_first_14s.mp4@667.0068,667.6848,43
                  ("cockatoo", "cockatoo_handheld.mp4"), ("bear", "cotracker_bear.mp4"), ("cat", "cotracker_cat.mp4"))
 """The room walk's intrinsics are the phone's at 854x480 (SOURCES.md)."""
 SIGNAL_FIELDS = ("frames", "t_ns", "steps", "measured", "similarity", "sharpness", "segments", "revisits")
+FEATURE_FIELDS = ("points", "descriptors", "counts")
 
 
 def cached_signals(name: str, source, cache: Path, limit: int | None) -> tuple[FrameSignals, int]:
     path = cache / "signals.npz"
     if path.is_file():
         data = np.load(path)
-        fields = {k: data[k] for k in SIGNAL_FIELDS}
-        return FrameSignals(**fields, size=tuple(int(v) for v in data["size"])), int(data["stride"])
+        if all(f"features_{k}" in data for k in FEATURE_FIELDS):  # else an older cache: analyse again
+            fields = {k: data[k] for k in SIGNAL_FIELDS}
+            features = FrameFeatures(*(data[f"features_{k}"] for k in FEATURE_FIELDS))
+            return FrameSignals(**fields, size=tuple(int(v) for v in data["size"]), features=features), \
+                int(data["stride"])
     signals, result = analyse(source, progress=False, limit=limit)
     stride = int(result.parameters["analysis_stride"])
     cache.mkdir(parents=True, exist_ok=True)
     np.savez(path, **{k: getattr(signals, k) for k in SIGNAL_FIELDS}, size=np.array(signals.size),
-             stride=np.array(stride))
+             stride=np.array(stride), **{f"features_{k}": getattr(signals.features, k) for k in FEATURE_FIELDS})
     return signals, stride
 
 
@@ -71,25 +76,26 @@ def judge(name, selector, budget_label, frames, source, stride, cache, camera, c
     folder = cache / "runs" / f"{selector}_{budget_label}"
     reused = _reuse(folder, frames)
     if reused is not None:
-        print("reused " + " ".join(f"{k}={_text(reused[0][k])}" for k in COLUMNS), flush=True)
-        return reused
-    shutil.rmtree(folder, ignore_errors=True)
-    (folder / "images").mkdir(parents=True)
-    for f in frames:
-        os.link(pool / image_name(f, "jpg"), folder / "images" / image_name(f, "jpg"))
-    result = run_sfm(folder / "images", folder / "work", config, camera, sparse_dir=folder / "sparse")
-    shutil.rmtree(folder / "work", ignore_errors=True)
-    row = {"input": name, "budget": budget_label, "selector": selector, "kept": len(frames),
-           **{k: v for k, v in result.summary().items() if k in COLUMNS}, "ate_m": float("nan"),
-           "ate_rel": float("nan")}
+        row, poses = reused
+    else:
+        shutil.rmtree(folder, ignore_errors=True)
+        (folder / "images").mkdir(parents=True)
+        for f in frames:
+            os.link(pool / image_name(f, "jpg"), folder / "images" / image_name(f, "jpg"))
+        result = run_sfm(folder / "images", folder / "work", config, camera, sparse_dir=folder / "sparse")
+        shutil.rmtree(folder / "work", ignore_errors=True)
+        row = {"input": name, "budget": budget_label, "selector": selector, "kept": len(frames),
+               **{k: v for k, v in result.summary().items() if k in COLUMNS}}
+        poses = result.T_world_cam
+    row["ate_m"], row["ate_rel"] = float("nan"), float("nan")
     if truth is not None:
-        error = path_error(result.T_world_cam, truth)
+        error = path_error(poses, truth)
         row["ate_m"], row["ate_rel"] = error["ate"], error["ate_relative"]
     elif dense_poses is not None and selector != "all":
-        row["ate_rel"] = path_error(result.T_world_cam, dense_poses)["ate_relative"]
+        row["ate_rel"] = path_error(poses, dense_poses)["ate_relative"]
     (folder / "sfm.json").write_text(json.dumps(row, indent=1) + "\n")
-    print(" ".join(f"{k}={_text(row[k])}" for k in COLUMNS), flush=True)
-    return row, result.T_world_cam
+    print(("reused " if reused is not None else "") + " ".join(f"{k}={_text(row[k])}" for k in COLUMNS), flush=True)
+    return row, poses
 
 
 def _reuse(folder: Path, frames: list[int]):
@@ -99,8 +105,9 @@ def _reuse(folder: Path, frames: list[int]):
     if sorted(p.name for p in (folder / "images").iterdir()) != sorted(image_name(f, "jpg") for f in frames):
         return None
     row = json.loads((folder / "sfm.json").read_text())
-    poses = read_model(folder / "sparse" / "0").T_world_cam if (folder / "sparse" / "0").is_dir() else {}
-    return row, poses
+    counted = read_models(folder / "sparse", len(frames))  # recounted: only models with 3D points
+    row.update({k: v for k, v in counted.summary().items() if k in COLUMNS and k != "seconds"})
+    return row, counted.T_world_cam
 
 
 def _text(value) -> str:

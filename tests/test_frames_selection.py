@@ -7,7 +7,7 @@ import pytest
 from keyshot_torch.errors import InputError, ShapeError
 from keyshot_torch.frames.config import SelectionConfig
 from keyshot_torch.frames.overlap import covered_fraction, step_matrices
-from keyshot_torch.frames.selection import FrameSignals, select, select_keyshot, sharpest_per_window, uniform
+from keyshot_torch.frames.selection import FrameSignals, auto_bounds, select, select_keyshot, sharpest_per_window, uniform
 
 SIZE = (512, 384)
 
@@ -77,10 +77,11 @@ def test_budget_is_kept_exactly(budget):
 def test_each_segment_is_covered_and_a_revisit_is_reported_not_added():
     shifts = [0] + [10.0] * 20 + [0.0] * 30 + [10.0] * 20 + [0.0] * 30
     segments = [[0, 20, 10], [21, 50, 35], [51, 70, 60], [71, 100, 85]]
-    kept = select_keyshot(signals(shifts, segments=segments))
+    config = SelectionConfig(min_auto_fraction=0.0)  # no floor: only the segments add frames
+    kept = select_keyshot(signals(shifts, segments=segments), config=config)
     for first, last, _ in segments:
         assert any(first <= k.position <= last for k in kept), (first, last, [k.position for k in kept])
-    revisited = select_keyshot(signals(shifts, segments=segments, revisits=[[75, 30, 900]]))
+    revisited = select_keyshot(signals(shifts, segments=segments, revisits=[[75, 30, 900]]), config=config)
     assert not any(71 <= k.position <= 100 and k.reason == "segment" for k in revisited)
     assert len(revisited) < len(kept)
     assert all("revisit of frame 90" in k.reason for k in revisited if k.position >= 75)
@@ -89,7 +90,19 @@ def test_each_segment_is_covered_and_a_revisit_is_reported_not_added():
 def test_auto_keeps_at_most_a_quarter():
     kept = select_keyshot(signals([0] + [200.0] * 99))  # every step changes most of the view
     assert len(kept) == 25
-    assert len(select_keyshot(signals([0] * 50))) == SelectionConfig().min_frames
+    config = SelectionConfig()
+    assert auto_bounds(50, config) == (5, 12)  # the floor grows with the clip: a tenth of it
+    assert auto_bounds(10, config) == (3, 3)  # never fewer than min_frames
+    assert auto_bounds(2, config) == (2, 2)
+    assert len(select_keyshot(signals([0] * 50))) == 5
+    assert len(select_keyshot(signals([0] * 10))) == config.min_frames
+
+
+def test_frames_the_floor_adds_go_where_the_view_changes():
+    shifts = [0] + [0.0] * 60 + [30.0] * 10 + [0.0] * 60  # 12 s still, 1 s of pan, 12 s still
+    kept = [k.position for k in select_keyshot(signals(shifts, segments=[[0, 130, 65]]))]
+    assert len(kept) == 14
+    assert sum(58 <= p <= 73 for p in kept) >= 9, kept
 
 
 def test_baselines_place_frames_as_their_tools_do():

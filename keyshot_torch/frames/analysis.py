@@ -2,8 +2,8 @@
 
 Pass 1 (:func:`analyse`) runs the streaming key-shot pipeline (its measuring stage in a thread ahead, as
 ``keyshot video`` does) and takes the variance of the Laplacian of every analysed frame at the working size
-(:func:`~keyshot_torch.appearance.sharpness.laplacian_variance`, the image the motion is measured on); the
-result becomes :class:`~keyshot_torch.frames.selection.FrameSignals`. Pass 2 (:func:`write_images`) reads the
+(:func:`~keyshot_torch.appearance.sharpness.laplacian_variance`, the image the motion is measured on) and its ORB
+features (:mod:`keyshot_torch.frames.features`, for the matched-feature overlap); the result becomes :class:`~keyshot_torch.frames.selection.FrameSignals`. Pass 2 (:func:`write_images`) reads the
 source again and writes the kept frames at full resolution.
 
 Unreadable images in an image folder or a EuRoC folder are skipped and counted (pass 1 never reads the frames
@@ -29,6 +29,8 @@ from ..sources.images import ImageFolderSource, check_every
 from ..sources.open import thinned
 from ..stream import drive, opencv_threads, staged_frames
 from ..types import Frame
+from .config import SelectionConfig
+from .features import FrameFeatures, describe, detector
 from .overlap import step_matrices
 from .selection import FrameSignals
 
@@ -70,32 +72,39 @@ def readable_frames(source, every: int, gray_size: tuple[int, int] | None, readi
 
 
 class _SharpnessTap:
-    """The key-shot pipeline as a stage, noting each analysed frame's source index and sharpness on the way."""
+    """The key-shot pipeline as a stage, noting each analysed frame's source index, sharpness and ORB features
+    (when ``selection.feature_overlap``) on the way."""
 
-    def __init__(self, pipeline):
+    def __init__(self, pipeline, selection: SelectionConfig):
         self.pipeline = pipeline
         self.latency = pipeline.latency
         self.source_index: list[int] = []
         self.sharpness: list[float] = []
+        self.max_features = selection.max_features
+        self.orb = detector(selection.max_features, selection.fast_threshold) if selection.feature_overlap else None
+        self.features: list[tuple[np.ndarray, np.ndarray]] = []
 
     def process(self, frame) -> list:
         self.source_index.append(int(frame.index))
         if frame.image is not None:
             self.sharpness.append(laplacian_variance(frame.image))
+            if self.orb is not None:
+                self.features.append(describe(self.orb, frame.image, self.max_features))
         return self.pipeline.process(frame)
 
     def finish(self) -> list:
         return self.pipeline.finish()
 
 
-def analyse(source, config=None, progress: bool = True, reading: Reading | None = None, limit: int | None = None
-            ) -> tuple[FrameSignals, KeyShotResult]:
+def analyse(source, config=None, progress: bool = True, reading: Reading | None = None, limit: int | None = None,
+            selection: SelectionConfig | None = None) -> tuple[FrameSignals, KeyShotResult]:
     """Pass 1: the key-shot method over ``source`` (``config``: a KeyShotConfig; ``limit``: only its first frames)
-    and the sharpness of every analysed frame. Returns the signals on the analysed frames and the key-shot result
+    and the sharpness and ORB features (``selection``'s settings) of every analysed frame. Returns the signals on the analysed frames and the key-shot result
     (every frame given)."""
     reading = reading if reading is not None else Reading()
     pipeline = pipeline_for(source, config)
-    tap = _SharpnessTap(pipeline)
+    selection = selection or SelectionConfig()
+    tap = _SharpnessTap(pipeline, selection)
     total = len(source) if hasattr(source, "__len__") and len(source) > 0 else None
     frames_in = readable_frames(source, pipeline.stride, pipeline.working_size, reading)
     with opencv_threads(1), closing(staged_frames(frames_in, None, pipeline.measure)) as pairs:
@@ -104,13 +113,16 @@ def analyse(source, config=None, progress: bool = True, reading: Reading | None 
     if run.items == 0:
         raise InputError(f"{getattr(source, 'path', source)}: no readable frames")
     result = pipeline.result()
-    return signals_from(result, pipeline.stride, pipeline.working_size, tap.source_index, tap.sharpness), result
+    features = FrameFeatures.stack(tap.features, tap.max_features) if tap.orb is not None else None
+    return signals_from(result, pipeline.stride, pipeline.working_size, tap.source_index, tap.sharpness,
+                        features), result
 
 
 def signals_from(result: KeyShotResult, stride: int, size: tuple[int, int], source_index: list[int],
-                 sharpness: list[float]) -> FrameSignals:
+                 sharpness: list[float], features: FrameFeatures | None = None) -> FrameSignals:
     """The analysed frames' :class:`FrameSignals` from a key-shot result (rows = stream positions, analysed every
-    ``stride``-th) with the source index of every stream position and the sharpness of every analysed frame."""
+    ``stride``-th) with the source index of every stream position, the sharpness of every analysed frame and
+    their features (None: none)."""
     analysed = np.arange(0, result.frames, stride)
     if len(analysed) != len(sharpness):
         raise InputError(f"frames: {len(sharpness)} sharpness values for {len(analysed)} analysed frames")
@@ -127,7 +139,8 @@ def signals_from(result: KeyShotResult, stride: int, size: tuple[int, int], sour
         frames=np.asarray(source_index, np.int64)[analysed], t_ns=np.asarray(result.t_ns, np.int64)[analysed],
         steps=step_matrices(result.motion[analysed]), measured=np.array([f is None for f in flags], bool),
         similarity=np.asarray(result.mean_similarity, np.float64)[analysed],
-        sharpness=np.asarray(sharpness, np.float64), segments=segments, revisits=revisits, size=tuple(size))
+        sharpness=np.asarray(sharpness, np.float64), segments=segments, revisits=revisits, size=tuple(size),
+        features=features)
 
 
 def image_name(index: int, image_format: str) -> str:

@@ -12,26 +12,45 @@ from ..config import require
 class SelectionConfig:
     """The selection for reconstruction (:mod:`keyshot_torch.frames.selection`).
 
-    Overlaps are estimated image overlaps in 0..1 (from the chained 2D motion of the key-shot method).
+    Overlaps are estimated image overlaps in 0..1: the smaller of the matched-feature overlap
+    (:mod:`keyshot_torch.frames.features`: ORB, at most ``max_features`` a frame found with FAST threshold
+    ``fast_threshold``; fundamental-matrix RANSAC inliers within ``ransac_px``, at least ``min_inliers``, over the
+    smaller feature count) and the chained 2D motion of the key-shot method; frames with fewer than
+    ``min_features`` features use the motion alone. ``feature_overlap`` False: the motion alone everywhere.
     ``auto_overlap``: ``--auto`` keeps a new frame once the overlap with the previous kept frame would fall
     below it; ``--budget N`` searches the threshold that keeps N frames instead. ``sharpness_margin``: the
     frame kept is the sharpest of those whose overlap lies between the threshold and the threshold plus this
-    margin. ``max_auto_fraction``: ``--auto`` keeps at most this share of the analysed frames. ``min_frames``:
-    the fewest frames ``--auto`` keeps. ``unmeasured_similarity_floor``: a step whose motion could not be
+    margin. ``max_auto_fraction``: ``--auto`` keeps at most this share of the analysed frames; ``min_auto_fraction``
+    at least this share, and never fewer than ``min_frames`` (an SfM start needs a few views of each part of the
+    path, so the floor grows with the clip). ``unmeasured_similarity_floor``: a step whose motion could not be
     measured multiplies the overlap by its cell similarity, at most this value (so it always counts as a change).
     """
 
     auto_overlap: float = 0.7
     sharpness_margin: float = 0.15
     max_auto_fraction: float = 0.25
+    min_auto_fraction: float = 0.1
     min_frames: int = 3
     unmeasured_similarity_floor: float = 0.7
+    feature_overlap: bool = True
+    max_features: int = 500
+    fast_threshold: int = 12
+    min_features: int = 40
+    min_inliers: int = 15
+    ransac_px: float = 2.0
 
     def __post_init__(self):
         require(self, 0 < self.auto_overlap < 1, "auto_overlap", "a number in (0, 1)")
         require(self, 0 <= self.sharpness_margin < 1, "sharpness_margin", "a number in [0, 1)")
         require(self, 0 < self.max_auto_fraction <= 1, "max_auto_fraction", "a number in (0, 1]")
+        require(self, 0 <= self.min_auto_fraction <= self.max_auto_fraction, "min_auto_fraction",
+                "a number in [0, max_auto_fraction]")
         require(self, self.min_frames >= 2, "min_frames", "at least 2")
+        require(self, self.max_features >= 8, "max_features", "at least 8")
+        require(self, 1 <= self.fast_threshold <= 255, "fast_threshold", "an integer in 1..255")
+        require(self, self.min_features >= 8, "min_features", "at least 8")
+        require(self, self.min_inliers >= 8, "min_inliers", "at least 8 (the fundamental matrix needs 8)")
+        require(self, self.ransac_px > 0, "ransac_px", "a positive pixel distance")
         require(self, 0 < self.unmeasured_similarity_floor <= 1, "unmeasured_similarity_floor", "a number in (0, 1]")
 
 

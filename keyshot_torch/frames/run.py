@@ -99,7 +99,7 @@ def write_frames_run(input_path: str | Path, out_dir: str | Path, *, budget: int
     intrinsics = source_camera(source, camera)
     started = time.perf_counter()
     reading = Reading()
-    signals, result = analyse(source, keyshot_config, progress, reading)
+    signals, result = analyse(source, keyshot_config, progress, reading, selection=config.selection)
     stride = int(result.parameters.get("analysis_stride", 1))
     kept = select(signals, selector, budget, config.selection)
     analysis_s = time.perf_counter() - started

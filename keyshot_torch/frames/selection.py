@@ -2,9 +2,11 @@
 
 The rule (``keyshot`` selector), over the analysed frames:
 
-* **Overlap**: walking forward from the last kept frame, its estimated overlap with each later frame
-  (:mod:`keyshot_torch.frames.overlap`: the chained 2D motion, times the cell similarity of steps whose motion
-  was not measured) falls as the view moves on. Once it would fall below the threshold, a frame is kept: the
+* **Overlap**: walking forward from the last kept frame, its estimated overlap with each later frame falls as
+  the view moves on: the smaller of the matched-feature overlap (:mod:`keyshot_torch.frames.features`, which
+  sees a viewpoint turning around an item and a whip turn as SfM does) and the chained 2D motion
+  (:mod:`keyshot_torch.frames.overlap`); where either frame has too few features, the motion alone, times the
+  cell similarity of steps whose motion was not measured. Once it would fall below the threshold, a frame is kept: the
   sharpest of those whose overlap still lies within ``sharpness_margin`` above the threshold, so a blurred frame
   never wins over a sharp one close to it, and consecutive kept frames overlap by at least the threshold.
   While the camera stands still the overlap stays near 1 and nothing is kept.
@@ -28,6 +30,7 @@ import numpy as np
 from ..errors import InputError, ShapeError
 from ..appearance.sharpness import relative_sharpness
 from .config import SelectionConfig
+from .features import NEIGHBOURS, FeatureOverlap, FrameFeatures
 from .overlap import covered_fraction
 
 
@@ -42,7 +45,8 @@ class FrameSignals:
         Laplacian at the working size; segments: ``(S, 3)`` each key-shot segment's ``(first, last, key-shot)``
         positions; revisits: ``(R, 3)`` ``(position, matched position, similarity * 1000)`` int64.
     Attributes:
-        size: ``(width, height)`` of the working frames the motion is in.
+        size: ``(width, height)`` of the working frames the motion is in; features: the ORB features of the
+            analysed frames (None: the overlap is the motion's alone).
     """
 
     frames: np.ndarray
@@ -54,9 +58,12 @@ class FrameSignals:
     segments: np.ndarray
     revisits: np.ndarray
     size: tuple[int, int]
+    features: FrameFeatures | None = None
 
     def __post_init__(self):
         count = len(self.frames)
+        if self.features is not None and len(self.features) != count:
+            raise ShapeError(f"FrameSignals.features: {len(self.features)} frames of features for {count} frames")
         for name in ("t_ns", "measured", "similarity", "sharpness"):
             if np.shape(getattr(self, name)) != (count,):
                 raise ShapeError(f"FrameSignals.{name}: expected shape ({count},), got {np.shape(getattr(self, name))}")
@@ -89,15 +96,37 @@ class OverlapChain:
         factor = np.minimum(np.asarray(signals.similarity, np.float64), config.unmeasured_similarity_floor)
         self.appearance = np.where(signals.measured, 1.0, np.clip(factor, 0.0, 1.0))
         self.appearance[0] = 1.0
+        self.features = None
+        if config.feature_overlap and signals.features is not None:
+            self.features = FeatureOverlap(signals.features, config.min_features, config.min_inliers,
+                                           config.ransac_px)
 
     def forward(self, start: int):
         """``(position, overlap with start)`` for every position after ``start``, in order."""
         T = np.eye(3)
         appearance = 1.0
+        features = self.features
+        proxy = self._proxy(start)
         for position in range(start + 1, len(self.signals)):
             T = self.signals.steps[position] @ T
             appearance *= self.appearance[position]
-            yield position, covered_fraction(T, self.signals.size) * appearance
+            motion = covered_fraction(T, self.signals.size)
+            if proxy is not None and features.measured(position):
+                yield position, min(motion, features(proxy, position))
+            else:
+                yield position, motion * appearance
+
+    def _proxy(self, start: int) -> int | None:
+        """The frame whose features stand for ``start``'s: itself, else the nearest measured frame within
+        :data:`~keyshot_torch.frames.features.NEIGHBOURS` (a blurred frame's neighbours see what it sees); None
+        without features."""
+        if self.features is None:
+            return None
+        for offset in range(NEIGHBOURS + 1):
+            for p in (start - offset, start + offset):
+                if 0 <= p < len(self.signals) and self.features.measured(p):
+                    return p
+        return None
 
     def between(self, earlier: int, later: int) -> float:
         if later <= earlier:
@@ -150,7 +179,9 @@ def _by_overlap(chain: OverlapChain, threshold: float, margin: float, sharpness:
             if candidates:  # the view moved on at the end without reaching the threshold
                 kept.append((_sharpest(candidates, sharpness), "end"))
             return kept
-        kept.append((_sharpest(candidates, sharpness) if candidates else fell, "overlap"))
+        if not candidates:  # the view jumped: the sharpest frame next to where it did, never a blurred one
+            candidates = list(range(max(last + 1, fell - 1), min(count, fell + 2)))
+        kept.append((_sharpest(candidates, sharpness), "overlap"))
         if kept[-1][0] >= count - 1:
             return kept
 
@@ -175,11 +206,13 @@ def _selection(signals: FrameSignals, chain: OverlapChain, threshold: float, con
 
 def _fit_count(chain: OverlapChain, kept: list[tuple[int, str]], budget: int, sharpness: np.ndarray
                ) -> list[tuple[int, str]]:
-    """Drop kept frames, or add the sharpest frame in the longest gaps, until there are ``budget``.
+    """Drop kept frames, or add frames, until there are ``budget``.
 
     The frame dropped is the one whose neighbours overlap most; among those within 0.02 of that (a fast turn
     where no two frames overlap: all 0), the one whose neighbours are closest in time, so that the frames left
-    spread over the sequence instead of the first ones going.
+    spread over the sequence instead of the first ones going. The frame added is the sharpest of the middle half of
+    the gap where a frame in its middle gains most overlap with both neighbours over what they have between
+    them (none where the camera stood still: there the neighbours already overlap), the longest of equal ones.
     """
     kept = sorted(kept)
     while len(kept) > budget:
@@ -194,11 +227,21 @@ def _fit_count(chain: OverlapChain, kept: list[tuple[int, str]], budget: int, sh
     count = len(sharpness)
     while len(kept) < budget:
         positions = [-1] + [p for p, _ in kept] + [count]
-        gaps = np.diff(positions)
-        i = int(np.argmax(gaps))
-        inside = list(range(positions[i] + 1, positions[i + 1]))
-        middle = inside[len(inside) // 4: len(inside) - len(inside) // 4] or inside
-        kept = sorted(kept + [(_sharpest(middle, sharpness), "budget")])
+        best, best_key = None, None
+        for i in range(len(positions) - 1):
+            inside = list(range(positions[i] + 1, positions[i + 1]))
+            if not inside:
+                continue
+            middle = inside[len(inside) // 4: len(inside) - len(inside) // 4] or inside
+            mid = middle[len(middle) // 2]
+            before = 0.0 if positions[i] < 0 else chain.between(positions[i], mid)
+            after = 0.0 if positions[i + 1] >= count else chain.between(mid, positions[i + 1])
+            across = 0.0 if positions[i] < 0 or positions[i + 1] >= count else chain.between(positions[i],
+                                                                                               positions[i + 1])
+            key = (round(min(before, after) - across, 2), len(inside))  # the gain in overlap, then the longest
+            if best_key is None or key > best_key:
+                best, best_key = middle, key
+        kept = sorted(kept + [(_sharpest(best, sharpness), "budget")])
     return kept
 
 
@@ -213,15 +256,22 @@ def select_keyshot(signals: FrameSignals, budget: int | None = None, config: Sel
     sharpness = relative_sharpness(signals.sharpness)
     chain = OverlapChain(signals, config)
     if budget is None:
-        cap = max(min(count, config.min_frames), int(config.max_auto_fraction * count))
+        floor, cap = auto_bounds(count, config)
         kept = _selection(signals, chain, config.auto_overlap, config, sharpness)
         if len(kept) > cap:
             kept = _fit_count(chain, _search(signals, chain, cap, config, sharpness), cap, sharpness)
-        elif len(kept) < min(count, config.min_frames):
-            kept = _fit_count(chain, kept, min(count, config.min_frames), sharpness)
+        elif len(kept) < floor:
+            kept = _fit_count(chain, _search(signals, chain, floor, config, sharpness), floor, sharpness)
     else:
         kept = _fit_count(chain, _search(signals, chain, budget, config, sharpness), budget, sharpness)
     return _described(signals, chain, kept)
+
+
+def auto_bounds(count: int, config: SelectionConfig) -> tuple[int, int]:
+    """The fewest and the most frames ``--auto`` keeps of ``count`` analysed frames: at least
+    ``min_auto_fraction`` of them and ``min_frames``, at most ``max_auto_fraction`` (never more than ``count``)."""
+    floor = min(count, max(config.min_frames, int(np.ceil(config.min_auto_fraction * count))))
+    return floor, max(floor, int(config.max_auto_fraction * count))
 
 
 def _search(signals, chain, budget, config, sharpness) -> list[tuple[int, str]]:

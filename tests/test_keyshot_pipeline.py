@@ -144,7 +144,8 @@ def test_streaming_events_match_the_result_within_the_latency(streamed, results)
     assert [e.segment for e in everything if e.kind == "segment"] == list(result.segments)
     assert [e.loop_closure for e in everything if e.kind == "revisit"] == list(result.loop_closures)
     assert all(processed - e.index <= pipeline.latency for processed, e in events)
-    assert pipeline.latency == 32 + 15 + 20  # δ + peak window + boundary look-ahead (window and floor)
+    # δ + peak window + sharp-key-frame window (0.3 s) + boundary look-ahead (window and floor)
+    assert pipeline.latency == 32 + 15 + 3 + 20
 
 
 @pytest.mark.slow

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..config import require
 from ..errors import FormatError, InputError, ShapeError
 from ..files import write_atomic
 from .features import FEATURE_NAMES, POLICY_VERSION
@@ -231,16 +232,13 @@ class OnnxOptions:
     io_binding: bool = True
 
     def __post_init__(self):
-        if self.execution_mode not in EXECUTION_MODES:
-            raise InputError(f"ONNX options: execution_mode must be one of {list(EXECUTION_MODES)}, "
-                             f"got {self.execution_mode!r}")
-        if self.graph_optimization not in GRAPH_OPTIMIZATIONS:
-            raise InputError(f"ONNX options: graph_optimization must be one of {list(GRAPH_OPTIMIZATIONS)}, "
-                             f"got {self.graph_optimization!r}")
+        require(self, self.execution_mode in EXECUTION_MODES, "execution_mode", f"one of {list(EXECUTION_MODES)}")
+        require(self, self.graph_optimization in GRAPH_OPTIMIZATIONS, "graph_optimization",
+                f"one of {list(GRAPH_OPTIMIZATIONS)}")
         for name in ("intra_op_threads", "inter_op_threads"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise InputError(f"ONNX options: {name} must be an integer >= 0, got {value!r}")
+            require(self, not isinstance(value, bool) and isinstance(value, int) and value >= 0, name,
+                    "an integer >= 0")
 
     def session_options(self):
         """The ``onnxruntime.SessionOptions`` of these settings."""

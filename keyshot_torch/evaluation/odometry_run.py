@@ -35,13 +35,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 from ..config import from_dict, load_yaml
 from ..errors import InputError
 from ..files import staged_files, write_timing
 from ..odometry import OdometryConfig, OdometryResult, StereoOdometry
-from ..odometry.backend import ImuModel
+from ..odometry.backend import ImuModel, largest_gap
 from ..odometry.config import MODES
 from ..odometry.mono_vo import MonoInertialOdometry
 from ..selectors import make_selector, sensor_params
@@ -77,13 +75,10 @@ def check_imu_gaps(sequence: EurocSequence, stop: int | None, max_gap_s: float) 
     frames_ns = sequence.cam0_t_ns[:stop]
     if len(frames_ns) == 0:
         return
-    t = np.concatenate([[frames_ns[0]], sequence.imu.between(int(frames_ns[0]), int(frames_ns[-1])).t_ns,
-                        [frames_ns[-1]]])
-    gaps = np.diff(t) * 1e-9
-    if len(gaps) and gaps.max() > max_gap_s:
-        k = int(np.argmax(gaps))
-        raise InputError(f"{sequence.mav0}: imu0 has a gap of {gaps[k]:.3f} s (more than {max_gap_s} s) after "
-                         f"{t[k]} ns; the mono-inertial odometry needs the IMU throughout")
+    start_ns, length_ns = largest_gap(sequence.imu, int(frames_ns[0]), int(frames_ns[-1]))
+    if length_ns * 1e-9 > max_gap_s:
+        raise InputError(f"{sequence.mav0}: imu0 has a gap of {length_ns * 1e-9:.3f} s (more than {max_gap_s} s) "
+                         f"after {start_ns} ns; the mono-inertial odometry needs the IMU throughout")
 
 
 def run_odometry(sequence: EurocSequence, selector_name: str, selector_params: dict | None,

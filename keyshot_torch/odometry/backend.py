@@ -101,10 +101,18 @@ def preintegrate(params, samples: ImuSamples, start_ns: int, end_ns: int,
     return pim
 
 
+def largest_gap(samples: ImuSamples, start_ns: int, end_ns: int) -> tuple[int, int]:
+    """The longest stretch without an IMU sample in ``(start_ns, end_ns]``, counting both ends: ``(where it
+    begins, its length)`` in ns."""
+    t = np.r_[np.int64(start_ns), samples.between(start_ns, end_ns).t_ns, np.int64(end_ns)]
+    steps = np.diff(t)
+    k = int(np.argmax(steps))
+    return int(t[k]), int(steps[k])
+
+
 def largest_gap_ns(samples: ImuSamples, start_ns: int, end_ns: int) -> int:
-    """The longest time without an IMU sample in ``(start_ns, end_ns]``, counting both ends."""
-    t = samples.between(start_ns, end_ns).t_ns
-    return int(np.diff(np.r_[np.int64(start_ns), t, np.int64(end_ns)]).max())
+    """The length of :func:`largest_gap`."""
+    return largest_gap(samples, start_ns, end_ns)[1]
 
 
 def imu_covers(samples: ImuSamples, start_ns: int, end_ns: int, max_gap_ns: int) -> bool:

@@ -28,25 +28,16 @@ def frame_of(name: str) -> int | None:
 
 def truth_camera_poses(sequence: str | Path) -> dict[int, np.ndarray]:
     """Source frame index -> true ``(4, 4)`` ``T_world_cam`` of cam0 of a EuRoC-layout folder with ground truth
-    (a synthetic world), from the body poses at the frame times (linear / slerp between ground-truth rows) and
-    cam0's ``T_body_cam``."""
-    from scipy.spatial.transform import Rotation, Slerp
+    (a synthetic world), for the frames inside the ground truth's span
+    (:func:`~keyshot_torch.tracking.frontend.groundtruth_cam0_poses`)."""
+    from ..tracking.frontend import groundtruth_cam0_poses
 
     seq = EurocSequence(sequence)
     truth = seq.groundtruth
     if truth is None:
         raise InputError(f"{sequence}: no ground truth (mav0/state_groundtruth_estimate0/data.csv)")
-    t, frames_t = truth.t_ns.astype(np.float64), seq.cam0_t_ns.astype(np.float64)
-    inside = (frames_t >= t[0]) & (frames_t <= t[-1])
-    quat_xyzw = truth.orientations_quat_wxyz[:, [1, 2, 3, 0]]
-    rotations = Slerp(t, Rotation.from_quat(quat_xyzw))(frames_t[inside]).as_matrix()
-    positions = np.stack([np.interp(frames_t[inside], t, truth.positions_xyz[:, k]) for k in range(3)], axis=1)
-    out = {}
-    for index, R, p in zip(np.flatnonzero(inside), rotations, positions):
-        T_world_body = np.eye(4)
-        T_world_body[:3, :3], T_world_body[:3, 3] = R, p
-        out[int(index)] = T_world_body @ seq.cam0.T_body_cam
-    return out
+    inside = np.flatnonzero((seq.cam0_t_ns >= truth.t_ns[0]) & (seq.cam0_t_ns <= truth.t_ns[-1]))
+    return {int(index): T for index, T in zip(inside, groundtruth_cam0_poses(seq, inside))}
 
 
 def _key(name):

@@ -16,7 +16,6 @@ Written under a temporary name beside ``DIR`` and renamed when complete:
 """
 from __future__ import annotations
 
-import csv
 import json
 import shutil
 import time
@@ -27,7 +26,7 @@ import numpy as np
 from ..appearance.sharpness import relative_sharpness
 from ..errors import InputError
 from ..evaluation.sfm_path import path_error, truth_camera_poses
-from ..files import staged_directory, write_timing
+from ..files import staged_directory, write_csv_atomic, write_timing
 from ..keyshot.config import KeyShotConfig
 from ..keyshot.video_run import frames_reading, prepare_out
 from ..sources.euroc import EurocSequence
@@ -156,10 +155,6 @@ def _write_frames_csv(path: Path, rows: list[dict]) -> None:
     columns = ["frame", "t_ns", "file", "reason", "sharpness", "relative_sharpness", "overlap"]
     if rows and "registered" in rows[0]:
         columns.append("registered")
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f, lineterminator="\n")
-        writer.writerow(columns)
-        for row in rows:
-            values = [row[c] for c in columns]
-            writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in values])
+    write_csv_atomic(path, columns, [[f"{row[c]:.6g}" if isinstance(row[c], float) else row[c] for c in columns]
+                                     for row in rows])
 

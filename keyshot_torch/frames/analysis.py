@@ -1,9 +1,9 @@
 """The two passes of ``keyshot frames`` over a source: the key-shot method with sharpness, then the kept images.
 
 Pass 1 (:func:`analyse`) runs the streaming key-shot pipeline (its measuring stage in a thread ahead, as
-``keyshot video`` does) and takes the variance of the Laplacian of every analysed frame at the working size
-(:func:`~keyshot_torch.appearance.sharpness.laplacian_variance`, the image the motion is measured on) and its ORB
-features (:mod:`keyshot_torch.frames.features`, for the matched-feature overlap); the result becomes :class:`~keyshot_torch.frames.selection.FrameSignals`. Pass 2 (:func:`write_images`) reads the
+``keyshot video`` does), takes from it the variance of the Laplacian of every analysed frame at the working
+size (:meth:`~keyshot_torch.keyshot.pipeline.KeyShotPipeline.analysed_sharpness`, the image the motion is measured
+on) and notes its ORB features (:mod:`keyshot_torch.frames.features`, for the matched-feature overlap); the result becomes :class:`~keyshot_torch.frames.selection.FrameSignals`. Pass 2 (:func:`write_images`) reads the
 source again and writes the kept frames at full resolution.
 
 Unreadable images in an image folder or a EuRoC folder are skipped and counted (pass 1 never reads the frames
@@ -20,7 +20,6 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from ..appearance.sharpness import laplacian_variance
 from ..errors import FormatError, InputError
 from ..keyshot.pipeline import pipeline_for
 from ..keyshot.result import KeyShotResult
@@ -71,25 +70,22 @@ def readable_frames(source, every: int, gray_size: tuple[int, int] | None, readi
         given += 1
 
 
-class _SharpnessTap:
-    """The key-shot pipeline as a stage, noting each analysed frame's source index, sharpness and ORB features
+class _FeatureTap:
+    """The key-shot pipeline as a stage, noting each frame's source index and each analysed frame's ORB features
     (when ``selection.feature_overlap``) on the way."""
 
     def __init__(self, pipeline, selection: SelectionConfig):
         self.pipeline = pipeline
         self.latency = pipeline.latency
         self.source_index: list[int] = []
-        self.sharpness: list[float] = []
         self.max_features = selection.max_features
         self.orb = detector(selection.max_features, selection.fast_threshold) if selection.feature_overlap else None
         self.features: list[tuple[np.ndarray, np.ndarray]] = []
 
     def process(self, frame) -> list:
         self.source_index.append(int(frame.index))
-        if frame.image is not None:
-            self.sharpness.append(laplacian_variance(frame.image))
-            if self.orb is not None:
-                self.features.append(describe(self.orb, frame.image, self.max_features))
+        if frame.image is not None and self.orb is not None:
+            self.features.append(describe(self.orb, frame.image, self.max_features))
         return self.pipeline.process(frame)
 
     def finish(self) -> list:
@@ -104,7 +100,7 @@ def analyse(source, config=None, progress: bool = True, reading: Reading | None 
     reading = reading if reading is not None else Reading()
     pipeline = pipeline_for(source, config)
     selection = selection or SelectionConfig()
-    tap = _SharpnessTap(pipeline, selection)
+    tap = _FeatureTap(pipeline, selection)
     total = len(source) if hasattr(source, "__len__") and len(source) > 0 else None
     frames_in = readable_frames(source, pipeline.stride, pipeline.working_size, reading)
     with opencv_threads(1), closing(staged_frames(frames_in, None, pipeline.measure)) as pairs:
@@ -114,8 +110,8 @@ def analyse(source, config=None, progress: bool = True, reading: Reading | None 
         raise InputError(f"{getattr(source, 'path', source)}: no readable frames")
     result = pipeline.result()
     features = FrameFeatures.stack(tap.features, tap.max_features) if tap.orb is not None else None
-    return signals_from(result, pipeline.stride, pipeline.working_size, tap.source_index, tap.sharpness,
-                        features), result
+    return signals_from(result, pipeline.stride, pipeline.working_size, tap.source_index,
+                        pipeline.analysed_sharpness().tolist(), features), result
 
 
 def signals_from(result: KeyShotResult, stride: int, size: tuple[int, int], source_index: list[int],

@@ -448,6 +448,11 @@ class KeyShotPipeline:
         events += self._segmenter.finish()
         return sorted((self._event(e) for e in events), key=lambda e: e.index)
 
+    def analysed_sharpness(self) -> np.ndarray:
+        """``(K,)`` the variance of the Laplacian of each frame analysed so far (the raw values behind
+        ``KeyShotResult.sharpness``)."""
+        return self._records.sharpness.array()
+
     def result(self) -> KeyShotResult:
         """The whole sequence's result (finishes first if needed).
 
